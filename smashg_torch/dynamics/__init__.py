@@ -1,0 +1,5 @@
+"""Dynamics models ``y[t+1] = y[t] + f(y[t])`` over standardised states, registered by name."""
+from . import krr  # noqa: F401  (registers "krr")
+from .base import MODEL_REGISTRY, DynamicsModel, GestureModel, Standardizer, load_model, model_class, register, transition_pairs
+
+__all__ = ["MODEL_REGISTRY", "DynamicsModel", "GestureModel", "Standardizer", "load_model", "model_class", "register", "transition_pairs"]

@@ -1,0 +1,65 @@
+"""The reference model: RBF kernel ridge regression (scikit-learn), as in the study."""
+from __future__ import annotations
+
+import numpy as np
+from sklearn.kernel_ridge import KernelRidge
+from sklearn.metrics.pairwise import pairwise_kernels
+
+from ..errors import ConfigError
+from .base import DynamicsModel, register
+
+KERNELS = ("rbf", "laplacian", "linear")
+TARGETS = ("residual", "next")
+
+
+@register("krr")
+class KRRDynamics(DynamicsModel):
+    """Kernel ridge regression of the step.
+
+    ``target="residual"`` fits ``y[t+1] - y[t]`` (the report's Eq. 7, the default);
+    ``target="next"`` fits ``y[t+1]`` directly (what the study's code did), and then
+    ``f(y) = g(y) - y``. Prediction is ``k(Z, X_fit) @ dual_coef`` -- the very arrays
+    scikit-learn fitted, so a saved and reloaded model predicts bit-for-bit the same.
+    """
+
+    def __init__(self, alpha: float = 0.1, gamma: float = 0.01, kernel: str = "rbf", target: str = "residual"):
+        if kernel not in KERNELS:
+            raise ConfigError(f"krr: unknown kernel {kernel!r}; choose one of {', '.join(KERNELS)}")
+        if target not in TARGETS:
+            raise ConfigError(f"krr: unknown target {target!r}; choose one of {', '.join(TARGETS)}")
+        if not alpha > 0:
+            raise ConfigError(f"krr: alpha must be positive, got {alpha}")
+        if not gamma > 0:
+            raise ConfigError(f"krr: gamma must be positive, got {gamma}")
+        self.alpha, self.gamma, self.kernel, self.target = float(alpha), float(gamma), kernel, target
+        self.X_fit: np.ndarray | None = None
+        self.dual_coef: np.ndarray | None = None
+
+    def sklearn_estimator(self) -> KernelRidge:
+        return KernelRidge(alpha=self.alpha, kernel=self.kernel, gamma=self.gamma)
+
+    def fit(self, X: np.ndarray, Y: np.ndarray) -> "KRRDynamics":
+        """X: (N, D) states y[t]; Y: (N, D) next states y[t+1] (standardised)."""
+        est = self.sklearn_estimator().fit(X, Y - X if self.target == "residual" else Y)
+        self.X_fit = np.asarray(est.X_fit_, dtype=np.float64)
+        self.dual_coef = np.asarray(est.dual_coef_, dtype=np.float64)
+        return self
+
+    def _kernel(self, Z: np.ndarray) -> np.ndarray:
+        kw = {} if self.kernel == "linear" else {"gamma": self.gamma}
+        return pairwise_kernels(np.asarray(Z, dtype=np.float64), self.X_fit, metric=self.kernel, **kw)
+
+    def f(self, Z: np.ndarray) -> np.ndarray:
+        if self.X_fit is None:
+            raise RuntimeError("krr: model is not fitted")
+        out = self._kernel(Z) @ self.dual_coef
+        return out if self.target == "residual" else out - Z
+
+    def params(self) -> dict:
+        return {"alpha": self.alpha, "gamma": self.gamma, "kernel": self.kernel, "target": self.target}
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {"X_fit": self.X_fit, "dual_coef": self.dual_coef}
+
+    def set_arrays(self, arrays: dict[str, np.ndarray]) -> None:
+        self.X_fit, self.dual_coef = arrays["X_fit"], arrays["dual_coef"]

@@ -1,0 +1,199 @@
+"""Rotation-invariant hand features (the study's feature transform) and their exact inverse.
+
+Recipe for one frame of canonical keypoints ``k`` (21, 3):
+
+1. translate the wrist to the origin;
+2. palm frame from u = unit(index_mcp - wrist) and v = unit(pinky_mcp - wrist):
+   ``r1 = u``, ``r2 = unit(u x v)``, ``r3 = r1 x r2``; ``R = [r1; r2; r3]`` (rows) takes
+   world vectors into the palm frame, ``O = R^T`` is the palm's orientation in the world;
+3. orientation features: ``O`` as Euler angles (3) or as its first two columns (6-D,
+   no gimbal lock), optionally followed by the root (wrist) position (3);
+4. finger features: the 20 bone displacement vectors ``R (k[child] - k[parent])`` in the
+   order of :data:`smashg_torch.layout.BONES` (60 values).
+
+Convention: in the palm frame the index knuckle lies on +x, the pinky knuckle in the x-z
+plane, and +y is the normal ``u x v``. For a LEFT hand +y points out of the BACK of the hand
+(the palm faces -y) and +z points roughly toward the thumb side; for a right hand the palm
+faces +y. Euler angles are extrinsic x-y-z (roll, pitch, yaw): ``O = Rz(yaw) Ry(pitch) Rx(roll)``;
+the round trip is exact except within ~1e-6 rad of pitch = +-90 deg, where the 6-D option
+should be used.
+
+All functions take numpy arrays or torch tensors with any leading batch shape and return
+the same type; torch inputs keep their autograd graph.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+
+from .layout import BONES, INDEX_MCP, NUM_BONES, NUM_KEYPOINTS, PINKY_MCP, WRIST
+
+ROTATIONS = ("euler", "6d")
+
+# ANCESTRY[j, b] = 1 where bone b lies on the path from the wrist to keypoint j, so that
+# keypoints = root + ANCESTRY @ bones.
+_ANCESTRY = np.zeros((NUM_KEYPOINTS, NUM_BONES))
+for _b, (_p, _c) in enumerate(BONES):
+    _ANCESTRY[_c] = _ANCESTRY[_p]
+    _ANCESTRY[_c, _b] = 1.0
+_PARENT_IDX = np.array([p for p, _ in BONES])
+_CHILD_IDX = np.array([c for _, c in BONES])
+
+
+@dataclass(frozen=True)
+class FeatureSpec:
+    """Which features to compute. ``dim``: 63 (euler), 66 (6d); +3 with the root position."""
+
+    rotation: str = "euler"
+    include_root: bool = False
+
+    def __post_init__(self):
+        if self.rotation not in ROTATIONS:
+            raise ValueError(f"unknown rotation {self.rotation!r}; choose one of {', '.join(ROTATIONS)}")
+
+    @property
+    def rot_dim(self) -> int:
+        return 3 if self.rotation == "euler" else 6
+
+    @property
+    def dim(self) -> int:
+        return self.rot_dim + 3 * self.include_root + 3 * NUM_BONES
+
+    def names(self) -> list[str]:
+        """One short name per feature column, for plots and tables."""
+        rot = ["roll", "pitch", "yaw"] if self.rotation == "euler" else [f"O{i}{j}" for j in range(2) for i in range(3)]
+        root = ["root_x", "root_y", "root_z"] if self.include_root else []
+        from .layout import JOINT_NAMES
+
+        bones = [f"{JOINT_NAMES[c]}.{a}" for _, c in BONES for a in "xyz"]
+        return rot + root + bones
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _to_torch(x):
+    if isinstance(x, torch.Tensor):
+        return x, False
+    return torch.as_tensor(np.asarray(x, dtype=np.float64)), True
+
+
+def _back(x: torch.Tensor, was_numpy: bool):
+    return x.detach().numpy() if was_numpy else x
+
+
+def _unit(x: torch.Tensor) -> torch.Tensor:
+    return x / torch.linalg.vector_norm(x, dim=-1, keepdim=True)
+
+
+def palm_frame(keypoints):
+    """Palm rotation ``R`` (..., 3, 3), rows r1, r2, r3, taking world vectors into the palm frame.
+
+    keypoints: (..., 21, 3). Raises ValueError where the wrist and the index and pinky
+    knuckles are (nearly) collinear, since the frame is then undefined.
+    """
+    k, was_numpy = _to_torch(keypoints)
+    _check_keypoints(k)
+    u = _unit(k[..., INDEX_MCP, :] - k[..., WRIST, :])
+    v = _unit(k[..., PINKY_MCP, :] - k[..., WRIST, :])
+    n = torch.linalg.cross(u, v, dim=-1)
+    norm = torch.linalg.vector_norm(n, dim=-1, keepdim=True)
+    if bool((norm < 1e-6).any()):
+        bad = torch.nonzero(norm[..., 0] < 1e-6)[0].tolist()
+        raise ValueError(f"degenerate palm at frame {bad}: wrist, index and pinky knuckles are collinear or coincide")
+    r2 = n / norm
+    r3 = torch.linalg.cross(u, r2, dim=-1)
+    return _back(torch.stack([u, r2, r3], dim=-2), was_numpy)
+
+
+def bone_vectors(keypoints):
+    """(..., 21, 3) -> (..., 20, 3): child minus parent for each bone of ``layout.BONES``."""
+    k, was_numpy = _to_torch(keypoints)
+    _check_keypoints(k)
+    return _back(k[..., _CHILD_IDX, :] - k[..., _PARENT_IDX, :], was_numpy)
+
+
+def keypoints_from_bones(bones, root=None):
+    """(..., 20, 3) bone vectors (+ optional root (..., 3)) -> (..., 21, 3) keypoints."""
+    b, was_numpy = _to_torch(bones)
+    anc = torch.as_tensor(_ANCESTRY, dtype=b.dtype, device=b.device)
+    k = torch.einsum("jb,...bc->...jc", anc, b)  # j keypoint, b bone, c xyz
+    if root is not None:
+        r, _ = _to_torch(root)
+        k = k + r.to(k)[..., None, :]
+    return _back(k, was_numpy)
+
+
+def matrix_to_euler(O):
+    """(..., 3, 3) rotation -> (..., 3) extrinsic x-y-z angles (roll, pitch, yaw), radians."""
+    roll = torch.atan2(O[..., 2, 1], O[..., 2, 2])
+    pitch = torch.atan2(-O[..., 2, 0], torch.sqrt(O[..., 2, 1] ** 2 + O[..., 2, 2] ** 2))
+    yaw = torch.atan2(O[..., 1, 0], O[..., 0, 0])
+    return torch.stack([roll, pitch, yaw], dim=-1)
+
+
+def euler_to_matrix(angles):
+    """(..., 3) extrinsic x-y-z angles -> (..., 3, 3) rotation ``Rz(yaw) Ry(pitch) Rx(roll)``."""
+    cr, sr = torch.cos(angles[..., 0]), torch.sin(angles[..., 0])
+    cp, sp = torch.cos(angles[..., 1]), torch.sin(angles[..., 1])
+    cy, sy = torch.cos(angles[..., 2]), torch.sin(angles[..., 2])
+    rows = [
+        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+        [-sp, cp * sr, cp * cr],
+    ]
+    return torch.stack([torch.stack(r, dim=-1) for r in rows], dim=-2)
+
+
+def matrix_to_6d(O):
+    """(..., 3, 3) -> (..., 6): the first two columns, column-major."""
+    return torch.cat([O[..., :, 0], O[..., :, 1]], dim=-1)
+
+
+def sixd_to_matrix(x):
+    """(..., 6) -> (..., 3, 3) by Gram-Schmidt, so any 6 numbers (not parallel) give a rotation."""
+    a = _unit(x[..., 0:3])
+    b = x[..., 3:6]
+    b = _unit(b - (a * b).sum(-1, keepdim=True) * a)
+    c = torch.linalg.cross(a, b, dim=-1)
+    return torch.stack([a, b, c], dim=-1)
+
+
+def encode(keypoints, spec: FeatureSpec = FeatureSpec()):
+    """Keypoints (..., 21, 3) -> features (..., spec.dim). See the module docstring."""
+    k, was_numpy = _to_torch(keypoints)
+    _check_keypoints(k)
+    R = palm_frame(k)
+    O = R.transpose(-1, -2)
+    rot = matrix_to_euler(O) if spec.rotation == "euler" else matrix_to_6d(O)
+    bones = torch.einsum("...ij,...bj->...bi", R, bone_vectors(k))  # into the palm frame
+    parts = [rot]
+    if spec.include_root:
+        parts.append(k[..., WRIST, :])
+    parts.append(bones.reshape(*bones.shape[:-2], 3 * NUM_BONES))
+    return _back(torch.cat(parts, dim=-1), was_numpy)
+
+
+def decode(features, spec: FeatureSpec = FeatureSpec(), root=None):
+    """Features (..., spec.dim) -> keypoints (..., 21, 3), the exact inverse of :func:`encode`.
+
+    The wrist goes to the encoded root when ``spec.include_root``, else to ``root`` if given,
+    else to the origin.
+    """
+    f, was_numpy = _to_torch(features)
+    if f.shape[-1] != spec.dim:
+        raise ValueError(f"decode: expected {spec.dim} features for {spec}, got shape {tuple(f.shape)}")
+    r = spec.rot_dim
+    O = euler_to_matrix(f[..., :r]) if spec.rotation == "euler" else sixd_to_matrix(f[..., :r])
+    if spec.include_root:
+        root, r = f[..., r : r + 3], r + 3
+    bones = f[..., r:].reshape(*f.shape[:-1], NUM_BONES, 3)
+    bones_world = torch.einsum("...ij,...bj->...bi", O, bones)
+    return _back(keypoints_from_bones(bones_world, root), was_numpy)
+
+
+def _check_keypoints(k: torch.Tensor) -> None:
+    if k.ndim < 2 or tuple(k.shape[-2:]) != (NUM_KEYPOINTS, 3):
+        raise ValueError(f"expected keypoints of shape (..., 21, 3), got {tuple(k.shape)}")
