@@ -14,8 +14,16 @@ Recipe for one frame of canonical keypoints ``k`` (21, 3):
 Convention: in the palm frame the index knuckle lies on +x, the pinky knuckle in the x-z
 plane, and +y is the normal ``u x v``. For a LEFT hand +y points out of the BACK of the hand
 (the palm faces -y) and +z points roughly toward the thumb side; for a right hand the palm
-faces +y. Euler angles are extrinsic x-y-z (roll, pitch, yaw): ``O = Rz(yaw) Ry(pitch) Rx(roll)``;
-the round trip is exact except within ~1e-6 rad of pitch = +-90 deg, where the 6-D option
+faces +y.
+
+Orientation is stored relative to :data:`REFERENCE_ORIENTATION`, a left hand held up with the
+palm to the camera (camera frame: x right, y down, z forward): ``O_rel = O C^T`` is the rotation
+(in camera axes) that takes the reference hand to this one, so the study's starting fist has
+angles near zero. Euler angles are ``O_rel = Ry(yaw) Rx(tilt) Rz(roll)``: roll about the
+camera's optical axis (turning the hand in the image, as thumbs-up does), yaw about the
+vertical (turning the palm away, as call-me does), and the middle angle, the one limited to
++-90 deg, is the forward/back tilt that gestures use least. The round trip is exact except
+within ~1e-6 rad of tilt = +-90 deg, where the 6-D option (first two columns of ``O_rel``)
 should be used.
 
 All functions take numpy arrays or torch tensors with any leading batch shape and return
@@ -31,6 +39,10 @@ import torch
 from .layout import BONES, INDEX_MCP, NUM_BONES, NUM_KEYPOINTS, PINKY_MCP, WRIST
 
 ROTATIONS = ("euler", "6d")
+
+#: palm orientation O (columns r1, r2, r3 in camera axes) of a left hand held up, palm to the
+#: camera: index knuckle up (-y), back-of-hand normal away from the camera (+z), r3 to the thumb (-x)
+REFERENCE_ORIENTATION = np.array([[0.0, 0.0, -1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 
 # ANCESTRY[j, b] = 1 where bone b lies on the path from the wrist to keypoint j, so that
 # keypoints = root + ANCESTRY @ bones.
@@ -63,7 +75,7 @@ class FeatureSpec:
 
     def names(self) -> list[str]:
         """One short name per feature column, for plots and tables."""
-        rot = ["roll", "pitch", "yaw"] if self.rotation == "euler" else [f"O{i}{j}" for j in range(2) for i in range(3)]
+        rot = ["roll", "tilt", "yaw"] if self.rotation == "euler" else [f"O{i}{j}" for j in range(2) for i in range(3)]
         root = ["root_x", "root_y", "root_z"] if self.include_root else []
         from .layout import JOINT_NAMES
 
@@ -77,7 +89,7 @@ class FeatureSpec:
 def _to_torch(x):
     if isinstance(x, torch.Tensor):
         return x, False
-    return torch.as_tensor(np.asarray(x, dtype=np.float64)), True
+    return torch.from_numpy(np.array(x, dtype=np.float64)), True
 
 
 def _back(x: torch.Tensor, was_numpy: bool):
@@ -126,23 +138,23 @@ def keypoints_from_bones(bones, root=None):
     return _back(k, was_numpy)
 
 
-def matrix_to_euler(O):
-    """(..., 3, 3) rotation -> (..., 3) extrinsic x-y-z angles (roll, pitch, yaw), radians."""
-    roll = torch.atan2(O[..., 2, 1], O[..., 2, 2])
-    pitch = torch.atan2(-O[..., 2, 0], torch.sqrt(O[..., 2, 1] ** 2 + O[..., 2, 2] ** 2))
-    yaw = torch.atan2(O[..., 1, 0], O[..., 0, 0])
-    return torch.stack([roll, pitch, yaw], dim=-1)
+def matrix_to_euler(M):
+    """(..., 3, 3) rotation -> (..., 3) angles (roll, tilt, yaw) with ``M = Ry(yaw) Rx(tilt) Rz(roll)``."""
+    roll = torch.atan2(M[..., 1, 0], M[..., 1, 1])
+    tilt = torch.atan2(-M[..., 1, 2], torch.sqrt(M[..., 1, 0] ** 2 + M[..., 1, 1] ** 2))
+    yaw = torch.atan2(M[..., 0, 2], M[..., 2, 2])
+    return torch.stack([roll, tilt, yaw], dim=-1)
 
 
 def euler_to_matrix(angles):
-    """(..., 3) extrinsic x-y-z angles -> (..., 3, 3) rotation ``Rz(yaw) Ry(pitch) Rx(roll)``."""
-    cr, sr = torch.cos(angles[..., 0]), torch.sin(angles[..., 0])
-    cp, sp = torch.cos(angles[..., 1]), torch.sin(angles[..., 1])
-    cy, sy = torch.cos(angles[..., 2]), torch.sin(angles[..., 2])
+    """(..., 3) angles (roll, tilt, yaw) -> (..., 3, 3) rotation ``Ry(yaw) Rx(tilt) Rz(roll)``."""
+    cc, sc = torch.cos(angles[..., 0]), torch.sin(angles[..., 0])
+    cb, sb = torch.cos(angles[..., 1]), torch.sin(angles[..., 1])
+    ca, sa = torch.cos(angles[..., 2]), torch.sin(angles[..., 2])
     rows = [
-        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-        [-sp, cp * sr, cp * cr],
+        [ca * cc + sa * sb * sc, -ca * sc + sa * sb * cc, sa * cb],
+        [cb * sc, cb * cc, -sb],
+        [-sa * cc + ca * sb * sc, sa * sc + ca * sb * cc, ca * cb],
     ]
     return torch.stack([torch.stack(r, dim=-1) for r in rows], dim=-2)
 
@@ -166,8 +178,9 @@ def encode(keypoints, spec: FeatureSpec = FeatureSpec()):
     k, was_numpy = _to_torch(keypoints)
     _check_keypoints(k)
     R = palm_frame(k)
-    O = R.transpose(-1, -2)
-    rot = matrix_to_euler(O) if spec.rotation == "euler" else matrix_to_6d(O)
+    C = torch.as_tensor(REFERENCE_ORIENTATION, dtype=k.dtype, device=k.device)
+    O_rel = R.transpose(-1, -2) @ C.T
+    rot = matrix_to_euler(O_rel) if spec.rotation == "euler" else matrix_to_6d(O_rel)
     bones = torch.einsum("...ij,...bj->...bi", R, bone_vectors(k))  # into the palm frame
     parts = [rot]
     if spec.include_root:
@@ -186,7 +199,8 @@ def decode(features, spec: FeatureSpec = FeatureSpec(), root=None):
     if f.shape[-1] != spec.dim:
         raise ValueError(f"decode: expected {spec.dim} features for {spec}, got shape {tuple(f.shape)}")
     r = spec.rot_dim
-    O = euler_to_matrix(f[..., :r]) if spec.rotation == "euler" else sixd_to_matrix(f[..., :r])
+    O_rel = euler_to_matrix(f[..., :r]) if spec.rotation == "euler" else sixd_to_matrix(f[..., :r])
+    O = O_rel @ torch.as_tensor(REFERENCE_ORIENTATION, dtype=f.dtype, device=f.device)
     if spec.include_root:
         root, r = f[..., r : r + 3], r + 3
     bones = f[..., r:].reshape(*f.shape[:-1], NUM_BONES, 3)

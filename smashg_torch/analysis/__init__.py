@@ -1,0 +1,1 @@
+"""Analysis figures: vector fields in the PCA plane, synthesised trajectories, speeds."""

@@ -1,0 +1,165 @@
+"""The study's figures, in matplotlib (Agg, PNG), plus a skeleton view of poses.
+
+- :func:`plot_vector_fields` (Figure 3): per gesture, the learned field stepped once on a
+  grid in the plane of the first two principal components of all frames;
+- :func:`plot_synthesis` (Figure 4): synthesised trajectories of one gesture in that plane
+  and their feature sequences;
+- :func:`plot_speeds` (Figure 5): one start at several speeds delta.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from sklearn.decomposition import PCA  # noqa: E402
+
+from ..dynamics import GestureModel  # noqa: E402
+from ..fileio import atomic_write  # noqa: E402
+from ..layout import BONES  # noqa: E402
+from ..synthesis import rollout  # noqa: E402
+
+_COLORS = plt.get_cmap("tab10").colors
+
+
+def _save(fig, path: str | os.PathLike) -> Path:
+    path = atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png"))
+    plt.close(fig)
+    return path
+
+
+def fit_plane(frames: np.ndarray) -> PCA:
+    """PCA with 2 components on (N, D) standardised frames (NaN rows dropped)."""
+    frames = frames[np.isfinite(frames).all(axis=1)]
+    return PCA(n_components=2).fit(frames)
+
+
+def _scatter(ax, pca: PCA, frames_by_label: dict[str, np.ndarray], alpha=0.35):
+    for i, (label, frames) in enumerate(frames_by_label.items()):
+        p = pca.transform(frames[np.isfinite(frames).all(axis=1)])
+        ax.scatter(p[:, 0], p[:, 1], s=4, color=_COLORS[i % 10], alpha=alpha, label=label, linewidths=0)
+
+
+def field_on_grid(model: GestureModel, pca: PCA, lo: np.ndarray, hi: np.ndarray, n: int = 50):
+    """Grid (n*n, 2) over [lo, hi] in the plane, decoded to feature space, stepped once,
+    projected back. Returns (grid, arrows) with arrows = projected step - grid."""
+    gx, gy = np.meshgrid(np.linspace(lo[0], hi[0], n), np.linspace(lo[1], hi[1], n))
+    grid = np.stack([gx.ravel(), gy.ravel()], axis=1)
+    z = pca.inverse_transform(grid)
+    return grid, pca.transform(model.step(z)) - grid
+
+
+def _bounds(pca, frames_by_label, margin=0.1):
+    allp = pca.transform(np.concatenate([f[np.isfinite(f).all(axis=1)] for f in frames_by_label.values()]))
+    lo, hi = allp.min(axis=0), allp.max(axis=0)
+    pad = margin * (hi - lo)
+    return lo - pad, hi + pad
+
+
+def plot_vector_fields(models: dict[str, GestureModel], pca: PCA, frames_by_label: dict[str, np.ndarray],
+                       path, grid: int = 50) -> Path:
+    """Figure 3: one panel per gesture model, arrows of one step over the scatter of all frames."""
+    names = list(models)
+    cols = min(3, len(names))
+    rows = int(np.ceil(len(names) / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(5 * cols, 4.3 * rows), squeeze=False)
+    lo, hi = _bounds(pca, frames_by_label)
+    for ax, g in zip(axes.flat, names):
+        _scatter(ax, pca, frames_by_label, alpha=0.25)
+        pts, arrows = field_on_grid(models[g], pca, lo, hi, grid)
+        # arrows are auto-scaled (one step can be longer than the grid spacing); colour = step length
+        ax.quiver(pts[:, 0], pts[:, 1], arrows[:, 0], arrows[:, 1], np.linalg.norm(arrows, axis=1),
+                  angles="xy", cmap="viridis", width=0.002, alpha=0.9)
+        ax.set_title(f"vector field: {g}")
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1], hi[1])
+        ax.set_xlabel("PC 1")
+        ax.set_ylabel("PC 2")
+    for ax in list(axes.flat)[len(names):]:
+        ax.axis("off")
+    axes.flat[0].legend(loc="best", fontsize=7, markerscale=3)
+    fig.suptitle(f"Learned dynamics: one step on a {grid}x{grid} grid in the plane of the first two principal components\n"
+                 "(arrow direction and colour = projected step; lengths scaled for display)")
+    return _save(fig, path)
+
+
+def plot_synthesis(model: GestureModel, z: np.ndarray, pca: PCA, frames_by_label: dict[str, np.ndarray],
+                   train_z: list[np.ndarray], feature_names: list[str], path, n_features: int = 6) -> Path:
+    """Figure 4: synthesised trajectories ``z`` (N, T, D) in the PCA plane, and the
+    ``n_features`` features that vary most in the gesture's training clips over time."""
+    fig = plt.figure(figsize=(15, 6))
+    gs = fig.add_gridspec(2, 1 + (n_features + 1) // 2, width_ratios=[2.2] + [1] * ((n_features + 1) // 2))
+    ax = fig.add_subplot(gs[:, 0])
+    _scatter(ax, pca, frames_by_label, alpha=0.2)
+    for i, traj in enumerate(z):
+        p = pca.transform(traj)
+        ax.plot(p[:, 0], p[:, 1], "-", color="k", lw=1.2, alpha=0.9, label="synthesised" if i == 0 else None)
+        ax.plot(p[0, 0], p[0, 1], "o", color="k", ms=4)
+    ax.set_title(f"{len(z)} synthesised '{model.gesture}' trajectories (o = start)")
+    ax.set_xlabel("PC 1")
+    ax.set_ylabel("PC 2")
+    ax.legend(fontsize=7, markerscale=3)
+    stacked = np.concatenate([t[np.isfinite(t).all(axis=1)] for t in train_z])
+    top = np.argsort(stacked.std(axis=0))[::-1][:n_features]
+    for k, fi in enumerate(top):
+        a = fig.add_subplot(gs[k % 2, 1 + k // 2])
+        for t in train_z:
+            a.plot(t[:, fi], color="0.7", lw=0.8)
+        for traj in z:
+            a.plot(traj[:, fi], color="C3", lw=1)
+        a.set_title(feature_names[fi] if fi < len(feature_names) else f"feature {fi}", fontsize=9)
+        a.set_xlabel("step", fontsize=8)
+    fig.suptitle("Synthesis (red) against the training clips (grey), standardised units")
+    return _save(fig, path)
+
+
+def plot_speeds(model: GestureModel, z0: np.ndarray, pca: PCA, frames_by_label: dict[str, np.ndarray],
+                path, deltas=(0.5, 1.0, 1.5), steps: int = 30, feature: int = 0, feature_name: str = "") -> Path:
+    """Figure 5: one start ``z0`` (D,) rolled out at each delta; the PCA plane and one feature."""
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(13, 5))
+    _scatter(ax, pca, frames_by_label, alpha=0.2)
+    for i, d in enumerate(deltas):
+        traj = rollout(model, z0[None], steps=steps, delta=d)[0]
+        p = pca.transform(traj)
+        ax.plot(p[:, 0], p[:, 1], ".-", color=f"C{i}", lw=1.2, ms=4, label=f"delta = {d}")
+        ax2.plot(np.arange(steps + 1), traj[:, feature], ".-", color=f"C{i}", label=f"delta = {d}")
+    ax.set_title(f"'{model.gesture}': one start at several speeds ({steps} steps)")
+    ax.set_xlabel("PC 1")
+    ax.set_ylabel("PC 2")
+    ax.legend(fontsize=8)
+    ax2.set_title(f"feature '{feature_name or feature}' per step")
+    ax2.set_xlabel("step")
+    ax2.legend(fontsize=8)
+    return _save(fig, path)
+
+
+def draw_skeleton(ax, keypoints: np.ndarray, color="k", lw=1.5, label=None):
+    """Draw (21, 3) keypoints projected on the image plane (x right, y down)."""
+    for b, (p, c) in enumerate(BONES):
+        ax.plot(keypoints[[p, c], 0], keypoints[[p, c], 1], "-", color=color, lw=lw, label=label if b == 0 else None)
+    ax.plot(keypoints[:, 0], keypoints[:, 1], ".", color=color, ms=3)
+
+
+def plot_end_poses(real: dict[str, np.ndarray], synth: dict[str, np.ndarray], path) -> Path:
+    """Per gesture, the first and last pose of a real clip and of a synthesised one
+    (each (T, 21, 3), wrist-centred), drawn in the image plane."""
+    names = list(real)
+    fig, axes = plt.subplots(2, len(names), figsize=(2.6 * len(names), 5.4), squeeze=False)
+    for j, g in enumerate(names):
+        for i, (which, t) in enumerate((("first", 0), ("last", -1))):
+            ax = axes[i, j]
+            draw_skeleton(ax, real[g][t] - real[g][t, :1], color="0.55", label="real")
+            if g in synth:
+                draw_skeleton(ax, synth[g][t] - synth[g][t, :1], color="C3", label="synthesised")
+            ax.set_aspect("equal")
+            ax.invert_yaxis()
+            ax.set_xticks([])
+            ax.set_yticks([])
+            ax.set_title(f"{g} ({which})", fontsize=9)
+    axes[0, 0].legend(fontsize=7, loc="lower left")
+    fig.suptitle("First and last poses: real clip (grey) and synthesised from its first frame (red)")
+    return _save(fig, path)

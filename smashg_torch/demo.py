@@ -1,0 +1,187 @@
+"""End-to-end demo on the built-in data: make data, train, synthesise, plot, evaluate.
+
+    python -m smashg_torch.demo [--out runs/demo] [--data data/builtin]
+
+Writes to OUT: checkpoints/, synthesis/ (trajectories in the dataset format), the study's
+figures (fig3_vector_fields.png, fig4_synthesis_<gesture>.png, fig5_speeds_<gesture>.png,
+end_poses.png), metrics.json and summary.md.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from . import __version__
+from .analysis import plots
+from .cli import user_errors
+from .data.builtin import open_dataset
+from .data.dataset import save_dataset
+from .evaluation import clip_metrics, recognise
+from .features import FeatureSpec
+from .fileio import atomic_write
+from .states import dataset_states, split_holdout
+from .synthesis import first_valid, rollout, synthesize
+from .training import ALL, fit_models
+
+METRIC_KEYS = ("one_step", "one_step_static", "rollout", "final", "dtw")
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(prog="python -m smashg_torch.demo", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", default="runs/demo", help="output folder (default: runs/demo)")
+    p.add_argument("--data", default="data/builtin", help="dataset folder; the built-in data is made there if absent (default: data/builtin)")
+    p.add_argument("--holdout", type=int, default=2, help="clips per gesture held out for the metrics (default: 2)")
+    p.add_argument("--n-synth", type=int, default=5, help="synthesised trajectories per gesture (default: 5)")
+    p.add_argument("--steps", type=int, default=30, help="synthesis steps (default: 30)")
+    p.add_argument("--sigma", type=float, default=0.1, help="start noise, standardised units (default: 0.1)")
+    p.add_argument("--alpha", type=float, default=0.1, help="kernel ridge alpha (default: 0.1)")
+    p.add_argument("--gamma", type=float, default=0.01, help="RBF gamma (default: 0.01)")
+    p.add_argument("--seed", type=int, default=0, help="seed for data generation and synthesis noise (default: 0)")
+    return p.parse_args(argv)
+
+
+def _stage(bar, text):
+    bar.set_description(text)
+    bar.update(1)
+
+
+@user_errors
+def run(args) -> dict:
+    t_start = time.perf_counter()
+    out = Path(args.out)
+    bar = tqdm(total=7, bar_format="{desc:<38} {bar:20} {n_fmt}/{total_fmt} [{elapsed}]")
+    bar.set_description("loading data")
+    dataset = open_dataset(args.data, generate=True, seed=args.seed, log=lambda m: tqdm.write(m))
+    spec = FeatureSpec() if dataset.kind == "hand" else None
+    train_idx, test_idx = split_holdout(dataset, args.holdout)
+    _stage(bar, "training kernel ridge models")
+    gestures = list(dataset.labels) + [ALL]
+    models = fit_models(dataset, gestures, "krr", {"alpha": args.alpha, "gamma": args.gamma}, spec, train_idx)
+    for g, m in models.items():
+        m.save(out / "checkpoints" / g / "krr")
+
+    _stage(bar, "synthesising")
+    states = dataset_states(dataset, spec)
+    std = models[ALL].standardizer
+    z_all = [std.transform(s) for s in states]
+    syn = {}
+    for g in dataset.labels:
+        starts = [dataset.clips[i] for i in train_idx if dataset.clips[i].label == g]
+        syn[g] = synthesize(models[g], starts, n=args.n_synth, sigma=args.sigma, steps=args.steps, seed=args.seed)
+        save_dataset(syn[g].to_dataset(fps=dataset.clips[0].fps, model_name="krr"), out / "synthesis" / g, overwrite=True)
+
+    _stage(bar, "plotting vector fields (Fig. 3)")
+    frames_by_label = {g: np.concatenate([z_all[i] for i in train_idx if dataset.clips[i].label == g]) for g in dataset.labels}
+    pca = plots.fit_plane(np.concatenate(list(frames_by_label.values())))
+    figures = [plots.plot_vector_fields({g: models[g] for g in dataset.labels}, pca, frames_by_label, out / "fig3_vector_fields.png")]
+
+    _stage(bar, "plotting synthesis and speeds (Figs. 4-5)")
+    names = spec.names() if spec else [f"x{i}" for i in range(dataset.dim)]
+    for g in dataset.labels:
+        train_z = [z_all[i] for i in train_idx if dataset.clips[i].label == g]
+        figures.append(plots.plot_synthesis(models[g], syn[g].z, pca, frames_by_label, train_z, names, out / f"fig4_synthesis_{g}.png"))
+        z0 = train_z[0][first_valid(train_z[0])]
+        top = int(np.argmax(np.nanstd(np.concatenate(train_z), axis=0)))
+        figures.append(plots.plot_speeds(models[g], z0, pca, frames_by_label, out / f"fig5_speeds_{g}.png",
+                                         steps=args.steps, feature=top, feature_name=names[top]))
+    if spec is not None:
+        real, fake = {}, {}
+        for g in dataset.labels:
+            clip = next(dataset.clips[i] for i in test_idx + train_idx if dataset.clips[i].label == g)
+            valid = clip.keypoints[clip.mask]
+            real[g] = valid[[0, -1]]
+            z = std.transform(states[dataset.clips.index(clip)])
+            t0 = first_valid(z)
+            traj = rollout(models[g], z[t0][None], steps=len(z) - 1 - t0)[0]
+            from .states import states_to_keypoints
+
+            fake[g] = states_to_keypoints(std.inverse(traj[[0, -1]]), spec)
+        figures.append(plots.plot_end_poses(real, fake, out / "end_poses.png"))
+
+    _stage(bar, "evaluating held-out clips")
+    per_gesture = {}
+    for g in dataset.labels:
+        held = [dataset.clips[i] for i in test_idx if dataset.clips[i].label == g]
+        if not held:
+            continue
+        rows = [clip_metrics(models[g], c) for c in held]
+        per_gesture[g] = {k: float(np.mean([r[k] for r in rows])) for k in METRIC_KEYS} | {"clips": len(held)}
+    held_all = [dataset.clips[i] for i in test_idx]
+    recog = [(c.label, recognise({g: models[g] for g in dataset.labels}, c)[0]) for c in held_all]
+    accuracy = float(np.mean([a == b for a, b in recog])) if recog else float("nan")
+
+    _stage(bar, "writing summary")
+    wall = time.perf_counter() - t_start
+    unit = "mm" if spec else "units"
+    metrics = {
+        "version": __version__,
+        "dataset": str(dataset.root),
+        "model": {"name": "krr", "alpha": args.alpha, "gamma": args.gamma, "kernel": "rbf", "target": "residual"},
+        "units": unit,
+        "holdout_per_gesture": args.holdout,
+        "per_gesture": per_gesture,
+        "mean": {k: float(np.mean([v[k] for v in per_gesture.values()])) for k in METRIC_KEYS} if per_gesture else {},
+        "recognition": {"accuracy": accuracy, "clips": len(recog), "pairs": recog},
+        "wall_seconds": wall,
+        "machine": f"{platform.machine()}, {platform.python_version()}",
+    }
+    atomic_write(out / "metrics.json", lambda tmp: Path(tmp).write_text(json.dumps(metrics, indent=1)))
+    atomic_write(out / "summary.md", lambda tmp: Path(tmp).write_text(summary_markdown(metrics, figures, out)))
+    _stage(bar, f"done in {wall:.1f} s")
+    bar.close()
+    print(f"\nwrote {out}/summary.md, metrics.json and {len(figures)} figures")
+    print(metrics_table(metrics))
+    return metrics
+
+
+def metrics_table(metrics: dict) -> str:
+    u = metrics["units"]
+    lines = [f"| gesture | one-step ({u}) | no-motion baseline ({u}) | rollout ({u}) | final pose ({u}) | DTW ({u}) |",
+             "|---|---:|---:|---:|---:|---:|"]
+    rows = list(metrics["per_gesture"].items()) + ([("**mean**", metrics["mean"])] if metrics["mean"] else [])
+    for g, m in rows:
+        lines.append(f"| {g} | {m['one_step']:.2f} | {m['one_step_static']:.2f} | {m['rollout']:.2f} | {m['final']:.2f} | {m['dtw']:.2f} |")
+    return "\n".join(lines)
+
+
+def summary_markdown(metrics: dict, figures: list[Path], out: Path) -> str:
+    r = metrics["recognition"]
+    figs = "\n".join(f"- [{p.name}]({p.name})" for p in figures)
+    return f"""# smashg-torch demo
+
+Dataset `{metrics['dataset']}`, model: kernel ridge regression (alpha {metrics['model']['alpha']},
+RBF gamma {metrics['model']['gamma']}) of `y[t+1] - y[t]` on standardised features, one model per
+gesture plus one for all. {metrics['holdout_per_gesture']} clips per gesture held out.
+Wall time {metrics['wall_seconds']:.1f} s on {metrics['machine']}.
+
+## Held-out errors
+
+Mean per-joint distance of wrist-centred keypoints. *one-step*: predicting each next frame
+from the true current one (*no-motion baseline*: predicting no change). *rollout*: from the
+held-out clip's own first frame, stepping the model as many frames as the clip has, compared
+at matching times; *final pose*: at the last frame; *DTW*: after dynamic time warping.
+
+{metrics_table(metrics)}
+
+Recognition (each held-out clip assigned to the gesture model with the lowest one-step
+error): {r['accuracy'] * 100:.0f}% of {r['clips']} clips.
+
+## Figures
+
+{figs}
+"""
+
+
+def main(argv=None):
+    run(parse_args(argv))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,100 @@
+"""Held-out metrics: one-step error, rollout error (per frame, final pose, DTW), recognition.
+
+Hand errors are mean per-joint distances in millimetres between wrist-centred keypoints
+(the features carry no root position); generic states use the Euclidean distance in raw units.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .data.dataset import Clip
+from .dynamics import GestureModel
+from .features import FeatureSpec
+from .states import clip_states, states_to_keypoints
+from .synthesis import first_valid, rollout
+
+
+def dtw_distance(a: np.ndarray, b: np.ndarray) -> float:
+    """Dynamic time warping between sequences (Ta, K) and (Tb, K) -- or (Ta, J, 3) and
+    (Tb, J, 3), where the frame distance is then the mean per-joint distance -- as the mean
+    frame distance along the cheapest monotone alignment path."""
+    dist = np.linalg.norm(a[:, None] - b[None, :], axis=-1)
+    cost = dist.mean(axis=-1) if dist.ndim == 3 else dist
+    Ta, Tb = cost.shape
+    acc = np.full((Ta + 1, Tb + 1), np.inf)
+    steps = np.zeros((Ta + 1, Tb + 1))
+    acc[0, 0] = 0.0
+    for i in range(1, Ta + 1):
+        for j in range(1, Tb + 1):
+            prev = min(((i - 1, j - 1), (i - 1, j), (i, j - 1)), key=lambda p: acc[p])
+            acc[i, j] = acc[prev] + cost[i - 1, j - 1]
+            steps[i, j] = steps[prev] + 1
+    return float(acc[Ta, Tb] / steps[Ta, Tb])
+
+
+class _Frames:
+    """Turns standardised states into comparable frames: wrist-centred keypoints in mm, or raw states."""
+
+    def __init__(self, model: GestureModel):
+        self.model = model
+        self.spec = FeatureSpec(**model.feature_spec) if model.feature_spec else None
+
+    def __call__(self, z: np.ndarray) -> np.ndarray:
+        raw = self.model.standardizer.inverse(z)
+        if self.spec is None:
+            return raw
+        k = states_to_keypoints(raw, self.spec)
+        k = k - k[..., :1, :]
+        return 1000.0 * k
+
+    def error(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Per-frame error between frames ``a`` and ``b`` of the same shape."""
+        if self.spec is None:
+            return np.linalg.norm(a - b, axis=-1)
+        return np.linalg.norm(a - b, axis=-1).mean(axis=-1)
+
+
+def clip_metrics(model: GestureModel, clip: Clip) -> dict[str, float]:
+    """One-step and full-rollout errors of ``model`` on one clip (typically held out).
+
+    - ``one_step``: mean error of ``z + f(z)`` against the next frame over valid pairs, and
+      ``one_step_static`` the same for predicting no motion (a floor to beat);
+    - ``one_step_rmse_std``: the same in standardised feature units (RMS over features);
+    - ``rollout``: from the clip's own first valid frame, as many steps as the clip has, the
+      mean error at matching times over valid frames; ``final``: at the last valid frame;
+      ``dtw``: mean per-frame error after dynamic time warping.
+    """
+    frames = _Frames(model)
+    z = model.standardizer.transform(clip_states(clip, frames.spec))
+    ok = np.isfinite(z).all(axis=1)
+    pair = ok[:-1] & ok[1:]
+    x, y = z[:-1][pair], z[1:][pair]
+    pred = model.step(x)
+    fy = frames(y)
+    t0 = first_valid(z)
+    traj = rollout(model, z[t0][None], steps=len(z) - 1 - t0)[0] if len(z) - 1 > t0 else z[t0][None]
+    valid = np.flatnonzero(ok[t0:])
+    truth, sim = frames(z[t0:][valid]), frames(traj[valid])
+    per_frame = frames.error(sim, truth)
+    return {
+        "one_step": float(frames.error(frames(pred), fy).mean()),
+        "one_step_static": float(frames.error(frames(x), fy).mean()),
+        "one_step_rmse_std": float(np.sqrt(((pred - y) ** 2).mean())),
+        "rollout": float(per_frame.mean()),
+        "final": float(per_frame[-1]),
+        "dtw": dtw_distance(sim, truth),
+    }
+
+
+def one_step_score(model: GestureModel, clip: Clip) -> float:
+    """Mean squared one-step residual in standardised units (lower = explained better)."""
+    z = model.standardizer.transform(clip_states(clip, FeatureSpec(**model.feature_spec) if model.feature_spec else None))
+    ok = np.isfinite(z).all(axis=1)
+    pair = ok[:-1] & ok[1:]
+    return float(((model.step(z[:-1][pair]) - z[1:][pair]) ** 2).mean())
+
+
+def recognise(models: dict[str, GestureModel], clip: Clip) -> tuple[str, dict[str, float]]:
+    """The gesture whose model has the lowest one-step score on ``clip``, and all scores."""
+    scores = {g: one_step_score(m, clip) for g, m in models.items()}
+    return min(scores, key=scores.get), scores

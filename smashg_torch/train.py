@@ -1,0 +1,66 @@
+"""Train gesture dynamics models (Hydra).
+
+    python -m smashg_torch.train gesture=ok
+    python -m smashg_torch.train gesture=all model.params.gamma=0.02
+    python -m smashg_torch.train data.path=my_dataset data.generate=false
+    python -m smashg_torch.train --help     (Hydra's help: every option and its default)
+
+Writes ``<checkpoint_dir>/<gesture>/<model>/`` (model.npz, model.json, config.yaml) and
+prints the held-out one-step error of each model.
+"""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import hydra
+import numpy as np
+from omegaconf import DictConfig, OmegaConf
+
+from .cli import fail, user_errors
+from .data.builtin import open_dataset
+from .errors import ConfigError
+from .evaluation import clip_metrics
+from .features import FeatureSpec
+from .states import split_holdout
+from .training import ALL, fit_models, resolve_gestures
+
+
+def run(cfg: DictConfig) -> dict:
+    """Train as ``cfg`` says; returns {gesture: checkpoint folder}."""
+    dataset = open_dataset(cfg.data.path, cfg.data.generate, cfg.data.n_clips, cfg.data.seed)
+    gestures = resolve_gestures(dataset, cfg.gesture)
+    try:
+        spec = FeatureSpec(**cfg.features)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"features: {exc}") from None
+    train_idx, test_idx = split_holdout(dataset, cfg.data.holdout)
+    params = OmegaConf.to_container(cfg.model.params, resolve=True)
+    models = fit_models(dataset, gestures, cfg.model.name, params, spec, train_idx,
+                        progress=lambda g: print(f"  trained {cfg.model.name} for {g}", flush=True))
+    out = {}
+    print(f"\n{'gesture':<12} {'pairs':>6} {'held-out one-step error':>24}")
+    for g, model in models.items():
+        folder = Path(cfg.checkpoint_dir) / g / cfg.model.name
+        model.info["holdout"] = [dataset.clips[i].name for i in test_idx]
+        model.save(folder)
+        (folder / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
+        out[g] = folder
+        held = [dataset.clips[i] for i in test_idx if g == ALL or dataset.clips[i].label == g]
+        unit = "mm" if model.feature_spec else "units"
+        err = f"{np.mean([clip_metrics(model, c)['one_step'] for c in held]):.2f} {unit}" if held else "n/a (holdout=0)"
+        print(f"{g:<12} {model.info['pairs']:>6} {err:>24}   -> {folder}")
+    return out
+
+
+@hydra.main(version_base="1.3", config_path="../configs", config_name="train")
+def main(cfg: DictConfig) -> None:
+    user_errors(run)(cfg)
+
+
+if __name__ == "__main__":
+    try:
+        main()
+    except KeyboardInterrupt:
+        fail("interrupted", 130)
+    sys.exit(0)

@@ -1,0 +1,24 @@
+import numpy as np
+import pytest
+
+from smashg_torch.layout import BONES
+
+
+def random_hand(rng: np.random.Generator, batch=(), scale=0.08) -> np.ndarray:
+    """Plausible-ish random hands (..., 21, 3): knuckles spread in a plane, random bones."""
+    base = np.zeros((21, 3))
+    knuckles = {5: (-0.02, -0.08, 0.0), 9: (0.0, -0.082, 0.0), 13: (0.018, -0.076, 0.0), 17: (0.034, -0.068, 0.0), 1: (-0.025, -0.025, -0.01)}
+    out = np.broadcast_to(base, (*batch, 21, 3)).copy()
+    for p, c in BONES:
+        if c in knuckles:
+            out[..., c, :] = np.array(knuckles[c]) + 0.003 * rng.standard_normal((*batch, 3))
+        else:
+            step = rng.standard_normal((*batch, 3))
+            step *= 0.03 * scale / 0.08 / np.linalg.norm(step, axis=-1, keepdims=True)
+            out[..., c, :] = out[..., p, :] + step
+    return out
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(1234)

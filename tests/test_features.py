@@ -1,0 +1,118 @@
+import numpy as np
+import pytest
+import torch
+from conftest import random_hand
+
+from smashg_torch import features as F
+from smashg_torch.layout import BONES
+
+SPECS = [F.FeatureSpec(), F.FeatureSpec("6d"), F.FeatureSpec("euler", True), F.FeatureSpec("6d", True)]
+
+
+def random_rotation(rng):
+    q, r = np.linalg.qr(rng.standard_normal((3, 3)))
+    q = q * np.sign(np.diag(r))
+    return q if np.linalg.det(q) > 0 else -q
+
+
+@pytest.mark.parametrize("spec", SPECS, ids=str)
+def test_round_trip_float64(spec, rng):
+    k = random_hand(rng, (7, 11)) + rng.normal(size=(7, 11, 1, 3))
+    f = F.encode(k, spec)
+    assert f.shape == (7, 11, spec.dim)
+    back = F.decode(f, spec, root=None if spec.include_root else k[..., 0, :])
+    assert np.abs(back - k).max() < 1e-9
+
+
+def test_torch_matches_numpy_and_has_gradients(rng):
+    k = random_hand(rng, (4,))
+    spec = F.FeatureSpec("6d", True)
+    kt = torch.tensor(k, requires_grad=True)
+    ft = F.encode(kt, spec)
+    assert isinstance(ft, torch.Tensor)
+    np.testing.assert_allclose(ft.detach().numpy(), F.encode(k, spec), atol=1e-12)
+    ft.pow(2).sum().backward()
+    assert kt.grad is not None and torch.isfinite(kt.grad).all() and kt.grad.abs().sum() > 0
+
+
+@pytest.mark.parametrize("spec", [F.FeatureSpec(), F.FeatureSpec("6d")], ids=str)
+def test_invariant_to_rotation_and_translation_of_the_hand(spec, rng):
+    k = random_hand(rng, (5,))
+    Rg, t = random_rotation(rng), rng.normal(size=3)
+    moved = k @ Rg.T + t
+    f0, f1 = F.encode(k, spec), F.encode(moved, spec)
+    r = spec.rot_dim
+    # the finger features do not change at all ...
+    np.testing.assert_allclose(f1[:, r:], f0[:, r:], atol=1e-10)
+    # ... and the orientation changes by exactly the applied rotation
+    O0 = F.palm_frame(k).transpose(0, 2, 1)
+    O1 = F.palm_frame(moved).transpose(0, 2, 1)
+    np.testing.assert_allclose(O1, Rg @ O0, atol=1e-10)
+
+
+def test_bone_vector_lengths_equal_bone_lengths(rng):
+    k = random_hand(rng, (6,))
+    f = F.encode(k, F.FeatureSpec())
+    bones = f[:, 3:].reshape(6, 20, 3)
+    lengths = np.stack([np.linalg.norm(k[:, c] - k[:, p], axis=-1) for p, c in BONES], axis=1)
+    np.testing.assert_allclose(np.linalg.norm(bones, axis=-1), lengths, atol=1e-12)
+
+
+def test_palm_frame_convention_on_a_left_hand():
+    # left hand, palm to the camera (camera looks along +z), fingers up (-y), thumb at image left (-x)
+    k = np.zeros((21, 3))
+    k[5] = [-0.02, -0.08, 0.0]  # index knuckle
+    k[17] = [0.03, -0.065, 0.0]  # pinky knuckle
+    k[1] = [-0.03, -0.03, -0.01]
+    R = F.palm_frame(k)
+    assert np.allclose(R @ R.T, np.eye(3)) and np.isclose(np.linalg.det(R), 1.0)
+    p = (k - k[0]) @ R.T
+    assert p[5, 0] > 0 and abs(p[5, 1]) < 1e-12 and abs(p[5, 2]) < 1e-12  # index knuckle on +x
+    assert abs(p[17, 1]) < 1e-12  # pinky knuckle in the x-z plane
+    # +y (= u x v) points away from the camera: out of the back of a left hand facing it
+    assert R[1, 2] > 0.99
+    assert p[1, 2] > 0  # +z toward the thumb side
+
+
+def test_euler_round_trip_away_from_gimbal_lock(rng):
+    ang = rng.uniform([-np.pi, -1.5, -np.pi], [np.pi, 1.5, np.pi], size=(100, 3))
+    M = F.euler_to_matrix(torch.as_tensor(ang))
+    back = F.matrix_to_euler(M).numpy()
+    np.testing.assert_allclose(back, ang, atol=1e-10)
+    # the documented order: Ry(yaw) Rx(tilt) Rz(roll), rotations about camera axes
+    def axis_rot(axis, a):
+        c, s = np.cos(a), np.sin(a)
+        i, j = [(1, 2), (2, 0), (0, 1)][axis]
+        r = np.eye(3)
+        r[i, i], r[i, j], r[j, i], r[j, j] = c, -s, s, c
+        return r
+    roll, tilt, yaw = ang[0]
+    np.testing.assert_allclose(M[0].numpy(), axis_rot(1, yaw) @ axis_rot(0, tilt) @ axis_rot(2, roll), atol=1e-12)
+
+
+def test_reference_pose_has_zero_angles_and_roll_is_in_image_plane():
+    k = np.zeros((21, 3))
+    k[5] = [0.0, -0.08, 0.0]  # index knuckle straight up
+    k[17] = [0.05, -0.07, 0.0]
+    np.testing.assert_allclose(F.encode(k)[:3], 0.0, atol=1e-12)
+    c, s = np.cos(0.5), np.sin(0.5)
+    Rz = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])  # a turn in the image plane
+    np.testing.assert_allclose(F.encode(k @ Rz.T)[:3], [0.5, 0.0, 0.0], atol=1e-12)
+
+
+def test_degenerate_palm_is_rejected():
+    k = np.zeros((21, 3))
+    k[5] = [0, -0.08, 0]
+    k[17] = [0, -0.06, 0]  # collinear with the index knuckle and the wrist
+    with pytest.raises(ValueError, match="degenerate palm"):
+        F.encode(k)
+
+
+def test_decode_rejects_wrong_width():
+    with pytest.raises(ValueError, match="expected 63"):
+        F.decode(np.zeros((2, 60)))
+
+
+def test_unknown_rotation():
+    with pytest.raises(ValueError, match="unknown rotation"):
+        F.FeatureSpec("quaternion")
