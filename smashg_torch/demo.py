@@ -29,8 +29,6 @@ from .states import dataset_states, split_holdout
 from .synthesis import first_valid, rollout, synthesize
 from .training import ALL, fit_models
 
-METRIC_KEYS = ("one_step", "one_step_static", "rollout", "final", "dtw")
-
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(prog="python -m smashg_torch.demo", description=__doc__,
@@ -112,7 +110,7 @@ def run(args) -> dict:
         if not held:
             continue
         rows = [clip_metrics(models[g], c) for c in held]
-        per_gesture[g] = {k: float(np.mean([r[k] for r in rows])) for k in METRIC_KEYS} | {"clips": len(held)}
+        per_gesture[g] = {k: float(np.mean([r[k] for r in rows])) for k in rows[0]} | {"clips": len(held)}
     held_all = [dataset.clips[i] for i in test_idx]
     recog = [(c.label, recognise({g: models[g] for g in dataset.labels}, c)[0]) for c in held_all]
     accuracy = float(np.mean([a == b for a, b in recog])) if recog else float("nan")
@@ -127,7 +125,7 @@ def run(args) -> dict:
         "units": unit,
         "holdout_per_gesture": args.holdout,
         "per_gesture": per_gesture,
-        "mean": {k: float(np.mean([v[k] for v in per_gesture.values()])) for k in METRIC_KEYS} if per_gesture else {},
+        "mean": {k: float(np.mean([v[k] for v in per_gesture.values()])) for k in next(iter(per_gesture.values())) if k != "clips"} if per_gesture else {},
         "recognition": {"accuracy": accuracy, "clips": len(recog), "pairs": recog},
         "wall_seconds": wall,
         "machine": f"{platform.machine()}, {platform.python_version()}",
@@ -141,13 +139,17 @@ def run(args) -> dict:
     return metrics
 
 
+COLUMNS = {"one_step": "one-step", "one_step_static": "no-motion baseline", "one_step_clean": "one-step vs clean",
+           "noise_floor": "noise floor", "rollout": "rollout", "final": "final pose", "dtw": "DTW"}
+
+
 def metrics_table(metrics: dict) -> str:
     u = metrics["units"]
-    lines = [f"| gesture | one-step ({u}) | no-motion baseline ({u}) | rollout ({u}) | final pose ({u}) | DTW ({u}) |",
-             "|---|---:|---:|---:|---:|---:|"]
     rows = list(metrics["per_gesture"].items()) + ([("**mean**", metrics["mean"])] if metrics["mean"] else [])
+    keys = [k for k in COLUMNS if rows and k in rows[0][1]]
+    lines = ["| gesture | " + " | ".join(f"{COLUMNS[k]} ({u})" for k in keys) + " |", "|---|" + "---:|" * len(keys)]
     for g, m in rows:
-        lines.append(f"| {g} | {m['one_step']:.2f} | {m['one_step_static']:.2f} | {m['rollout']:.2f} | {m['final']:.2f} | {m['dtw']:.2f} |")
+        lines.append(f"| {g} | " + " | ".join(f"{m[k]:.2f}" for k in keys) + " |")
     return "\n".join(lines)
 
 
@@ -164,7 +166,9 @@ Wall time {metrics['wall_seconds']:.1f} s on {metrics['machine']}.
 ## Held-out errors
 
 Mean per-joint distance of wrist-centred keypoints. *one-step*: predicting each next frame
-from the true current one (*no-motion baseline*: predicting no change). *rollout*: from the
+from the true current one (*no-motion baseline*: predicting no change; *vs clean*: the same
+prediction against the generator's noise-free next frame, and *noise floor*: the measured next
+frame against that, i.e. the jitter no model can predict). *rollout*: from the
 held-out clip's own first frame, stepping the model as many frames as the clip has, compared
 at matching times; *final pose*: at the last frame; *DTW*: after dynamic time warping.
 

@@ -62,7 +62,10 @@ def clip_metrics(model: GestureModel, clip: Clip) -> dict[str, float]:
     - ``one_step_rmse_std``: the same in standardised feature units (RMS over features);
     - ``rollout``: from the clip's own first valid frame, as many steps as the clip has, the
       mean error at matching times over valid frames; ``final``: at the last valid frame;
-      ``dtw``: mean per-frame error after dynamic time warping.
+      ``dtw``: mean per-frame error after dynamic time warping;
+    - for clips with the generator's ``keypoints_clean``: ``one_step_clean``, the one-step
+      prediction against the noise-free next frame, and ``noise_floor``, the measured next
+      frame against it.
     """
     frames = _Frames(model)
     z = model.standardizer.transform(clip_states(clip, frames.spec))
@@ -76,7 +79,7 @@ def clip_metrics(model: GestureModel, clip: Clip) -> dict[str, float]:
     valid = np.flatnonzero(ok[t0:])
     truth, sim = frames(z[t0:][valid]), frames(traj[valid])
     per_frame = frames.error(sim, truth)
-    return {
+    out = {
         "one_step": float(frames.error(frames(pred), fy).mean()),
         "one_step_static": float(frames.error(frames(x), fy).mean()),
         "one_step_rmse_std": float(np.sqrt(((pred - y) ** 2).mean())),
@@ -84,6 +87,14 @@ def clip_metrics(model: GestureModel, clip: Clip) -> dict[str, float]:
         "final": float(per_frame[-1]),
         "dtw": dtw_distance(sim, truth),
     }
+    clean = clip.extra.get("keypoints_clean")
+    if frames.spec is not None and clean is not None:
+        # synthetic clips know the noise-free truth: how far are the prediction, and the
+        # measured next frame itself (the noise floor), from it?
+        clean = 1000.0 * (clean - clean[:, :1])
+        out["one_step_clean"] = float(frames.error(frames(pred), clean[1:][pair]).mean())
+        out["noise_floor"] = float(frames.error(fy, clean[1:][pair]).mean())
+    return out
 
 
 def one_step_score(model: GestureModel, clip: Clip) -> float:

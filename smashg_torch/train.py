@@ -22,6 +22,7 @@ from .data.builtin import open_dataset
 from .errors import ConfigError
 from .evaluation import clip_metrics
 from .features import FeatureSpec
+from .fileio import atomic_write
 from .states import split_holdout
 from .training import ALL, fit_models, resolve_gestures
 
@@ -42,11 +43,11 @@ def run(cfg: DictConfig) -> dict:
     print(f"\n{'gesture':<12} {'pairs':>6} {'held-out one-step error':>24}")
     for g, model in models.items():
         folder = Path(cfg.checkpoint_dir) / g / cfg.model.name
-        model.info["holdout"] = [dataset.clips[i].name for i in test_idx]
-        model.save(folder)
-        (folder / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
-        out[g] = folder
         held = [dataset.clips[i] for i in test_idx if g == ALL or dataset.clips[i].label == g]
+        model.info["holdout"] = [c.name for c in held]
+        model.save(folder)
+        atomic_write(folder / "config.yaml", lambda tmp: Path(tmp).write_text(OmegaConf.to_yaml(cfg, resolve=True)))
+        out[g] = folder
         unit = "mm" if model.feature_spec else "units"
         err = f"{np.mean([clip_metrics(model, c)['one_step'] for c in held]):.2f} {unit}" if held else "n/a (holdout=0)"
         print(f"{g:<12} {model.info['pairs']:>6} {err:>24}   -> {folder}")

@@ -7,7 +7,7 @@ import numpy as np
 
 from .data.dataset import Dataset
 from .dynamics import GestureModel, Standardizer, model_class, transition_pairs
-from .errors import SmashgError
+from .errors import ConfigError, SmashgError
 from .features import FeatureSpec
 from .states import dataset_states
 
@@ -58,7 +58,11 @@ def fit_models(
         if not idx:
             raise SmashgError(f"no training clip of gesture {g!r}")
         X, Y = transition_pairs([std.transform(states[i]) for i in idx])
-        dyn = cls(**(model_params or {})).fit(X, Y)
+        try:
+            dyn = cls(**(model_params or {}))
+        except TypeError as exc:
+            raise ConfigError(f"model {model_name!r}: bad parameters ({exc})") from None
+        dyn.fit(X, Y)
         info = {
             "train_clips": [dataset.clips[i].name for i in idx],
             "pairs": int(len(X)),

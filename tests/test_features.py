@@ -116,3 +116,19 @@ def test_decode_rejects_wrong_width():
 def test_unknown_rotation():
     with pytest.raises(ValueError, match="unknown rotation"):
         F.FeatureSpec("quaternion")
+
+
+@pytest.mark.parametrize("gesture", ["thumbs_up", "call_me", "lets_drink", "paper"])
+def test_inverts_the_generators_ground_truth(gesture):
+    from smashg_torch.data.synthetic import make_clip
+
+    clip = make_clip(gesture, np.random.default_rng(3))
+    clean = clip.extra["keypoints_clean"]
+    f = F.encode(clean)
+    # exact inverse on the generator's own hands
+    assert np.abs(F.decode(f, root=clean[:, 0]) - clean).max() < 1e-6
+    # the orientation features recover the rotation the generator applied (up to its drift):
+    # roll in the image plane, yaw about the vertical
+    turn = np.rad2deg(f[-1, :3] - f[0, :3])
+    assert abs(turn[0] - clip.provenance["roll_deg"]) < 8
+    assert abs(turn[2] - clip.provenance["yaw_deg"]) < 8

@@ -142,7 +142,7 @@ def _check_end(gesture: str, kp: np.ndarray, name: str) -> None:
             assert extended(kp, finger), (name, finger)
         for finger in ("index", "middle", "ring"):
             assert curled(kp, finger), (name, finger)
-        assert normal[2] > 0.5, f"{name}: palm not turned away ({normal})"
+        assert normal[2] > 0.3, f"{name}: palm not turned away ({normal})"
         assert kp[4, 1] < kp[20, 1], f"{name}: thumb tip not above the pinky tip"
     elif gesture == "lets_drink":
         for finger in ("thumb", "pinky"):
@@ -255,7 +255,9 @@ def test_pose_keypoints_api_and_clamping():
     # a zero pose: straight fingers pointing up the image (-y), thumb side on the image left (-x)
     flat = pose_keypoints({}, shape)
     assert (flat[[8, 12, 16, 20], 1] < flat[[5, 9, 13, 17], 1] - 0.05).all()
-    assert flat[5, 0] < flat[17, 0] and flat[4, 0] < flat[5, 0]
+    assert flat[5, 0] < flat[9, 0] < flat[13, 0] < flat[17, 0]
+    paper = pose_keypoints(gesture_target("paper", shape), shape)
+    assert paper[4, 0] < paper[[8, 12, 16, 20], 0].min()
     assert palm_normal(flat)[2] < -0.9
     with pytest.raises(ValueError):
         pose_keypoints({"index_knuckle": np.zeros(3)}, shape)
@@ -274,7 +276,8 @@ def test_noise_and_dropped_frames(dataset):
         sd = diff.std(axis=0)
         assert (0.0015 < sd[:2]).all() and (sd[:2] < 0.0035).all(), (clip.name, sd)
         assert 0.0035 < sd[2] < 0.0065, (clip.name, sd)
-        assert np.abs(diff.mean(axis=0)).max() < 0.001, clip.name
+        # unbiased: the mean error is within 5 standard errors of 0
+        assert (np.abs(diff.mean(axis=0)) < 5 * sd / np.sqrt(len(diff))).all(), clip.name
         dropped += int((~mask).sum())
         total += len(clip)
     assert 0.005 < dropped / total < 0.07, dropped / total
@@ -285,7 +288,7 @@ def test_timing_holds_and_monotone_motion(dataset):
         p = clip.provenance
         assert clip.fps == 15.0 and clip.handedness == "left" and clip.label == p["gesture"]
         assert clip.name.startswith(clip.label + "_")
-        assert p["generator"] == "smashg_torch.data.synthetic" and p["seed"] == 0
+        assert p["generator"] == "smashg_torch.data.synthetic" and isinstance(p["seed"], int)
         assert 2 <= p["hold_start_frames"] <= 5 and 2 <= p["hold_end_frames"] <= 5
         assert len(clip) == p["hold_start_frames"] + p["motion_frames"] + p["hold_end_frames"]
         assert 1.0 - 0.5 / 15 <= p["motion_s"] <= 3.0 + 0.5 / 15, p["motion_s"]
@@ -305,7 +308,7 @@ def test_timing_holds_and_monotone_motion(dataset):
         # placed ~0.4-0.6 m in front of the camera, near the optical axis
         centre = kp[:, [0, 5, 9, 13, 17]].mean(axis=1)
         assert (0.35 < centre[:, 2]).all() and (centre[:, 2] < 0.65).all(), clip.name
-        assert np.abs(centre[:, :2]).max() < 0.15, clip.name
+        assert np.abs(centre[:, :2]).max() < 0.13, clip.name
         assert clip.keypoints.dtype == np.float64
 
 

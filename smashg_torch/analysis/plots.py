@@ -71,9 +71,12 @@ def plot_vector_fields(models: dict[str, GestureModel], pca: PCA, frames_by_labe
     for ax, g in zip(axes.flat, names):
         _scatter(ax, pca, frames_by_label, alpha=0.25)
         pts, arrows = field_on_grid(models[g], pca, lo, hi, grid)
-        # arrows are auto-scaled (one step can be longer than the grid spacing); colour = step length
-        ax.quiver(pts[:, 0], pts[:, 1], arrows[:, 0], arrows[:, 1], np.linalg.norm(arrows, axis=1),
-                  angles="xy", cmap="viridis", width=0.002, alpha=0.9)
+        # one step can span many grid cells: scale so the longest arrow covers 3 cells; colour = true length
+        norm = np.linalg.norm(arrows, axis=1)
+        shrink = max(norm.max() / (3 * (hi[0] - lo[0]) / (grid - 1)), 1e-12)
+        ax.quiver(pts[:, 0], pts[:, 1], arrows[:, 0], arrows[:, 1], norm, angles="xy", scale_units="xy",
+                  scale=shrink, cmap="viridis", width=0.0022, alpha=0.9)
+        ax.text(0.01, 0.01, f"arrows x{1 / shrink:.2g}", transform=ax.transAxes, fontsize=7)
         ax.set_title(f"vector field: {g}")
         ax.set_xlim(lo[0], hi[0])
         ax.set_ylim(lo[1], hi[1])
@@ -83,7 +86,7 @@ def plot_vector_fields(models: dict[str, GestureModel], pca: PCA, frames_by_labe
         ax.axis("off")
     axes.flat[0].legend(loc="best", fontsize=7, markerscale=3)
     fig.suptitle(f"Learned dynamics: one step on a {grid}x{grid} grid in the plane of the first two principal components\n"
-                 "(arrow direction and colour = projected step; lengths scaled for display)")
+                 "(arrows: the projected step, shortened by the factor shown; colour: its true length)")
     return _save(fig, path)
 
 

@@ -376,9 +376,9 @@ def gesture_target(gesture: str, shape: HandShape) -> HandPose:
     raise ValueError(f"unknown gesture {gesture!r}; known: {', '.join(GESTURE_NAMES)}")
 
 
-#: nominal whole-hand rotation at the end of each gesture, degrees: roll about the camera z
-#: axis (positive turns the thumb side up), then yaw about the camera's vertical y axis
-#: (a range: sampled per clip). The per-clip amount varies by up to +-10 degrees.
+#: whole-hand rotation at the end of each gesture, degrees: roll about the camera z axis
+#: (positive turns the thumb side up), then yaw about the camera's vertical y axis. A single
+#: nominal value ``(a, a)`` varies per clip by up to +-10 degrees; a range is sampled uniformly.
 GESTURE_ROTATIONS: dict[str, dict[str, tuple[float, float]]] = {
     "paper": {"roll": (0.0, 0.0), "yaw": (0.0, 0.0)},
     "scissors": {"roll": (0.0, 0.0), "yaw": (0.0, 0.0)},
@@ -405,6 +405,15 @@ def _smooth_curve(rng: np.random.Generator, t: np.ndarray, peak: float, dims: in
     x -= x[0]
     top = np.abs(x).max()
     return x * (peak / top) if top > 0 else x
+
+
+def _rotation_amount(rng: np.random.Generator, spec: tuple[float, float]) -> float:
+    """Degrees: a fixed nominal ``(a, a)`` varies by up to +-10 (people turn their hand by
+    different amounts); a range ``(a, b)`` already spans the variation and is sampled as is."""
+    lo, hi = spec
+    if lo == hi:
+        return lo + rng.uniform(-10.0, 10.0) if lo else 0.0
+    return float(rng.uniform(lo, hi))
 
 
 def _profile(u: np.ndarray, a: float, b: float) -> np.ndarray:
@@ -459,8 +468,8 @@ def make_clip(gesture: str, rng: np.random.Generator, index: int = 0, fps: float
 
     # --- whole-hand rotation (gesture + a little wander), placement in front of the camera
     rot_spec = GESTURE_ROTATIONS[gesture]
-    roll = np.deg2rad(rng.uniform(*rot_spec["roll"]) + (rng.uniform(-10, 10) if rot_spec["roll"][1] else 0.0))
-    yaw = np.deg2rad(rng.uniform(*rot_spec["yaw"]) + (rng.uniform(-10, 10) if rot_spec["yaw"][1] else 0.0))
+    roll = np.deg2rad(_rotation_amount(rng, rot_spec["roll"]))
+    yaw = np.deg2rad(_rotation_amount(rng, rot_spec["yaw"]))
     tilt = Rotation.from_rotvec(np.deg2rad(rng.normal(0.0, 3.0, 3)))
     drift_deg = float(rng.uniform(1.0, 4.0))
     drift_rot = Rotation.from_rotvec(_smooth_curve(rng, t, np.deg2rad(drift_deg)))
@@ -473,7 +482,8 @@ def make_clip(gesture: str, rng: np.random.Generator, index: int = 0, fps: float
     drift_m = float(rng.uniform(0.003, 0.015))
     shift = place + _smooth_curve(rng, t, drift_m)
     mats = rotation.as_matrix()  # (T, 3, 3)
-    clean = np.einsum("tij,tkj->tki", mats, hand - centre) + (centre + shift)[:, None, :]
+    # the palm centre lands at `place` (plus drift); the hand turns about it
+    clean = np.einsum("tij,tkj->tki", mats, hand - centre) + shift[:, None, :]
 
     # --- pose-estimator noise: per-keypoint jitter (worse in depth) and dropped frames
     sd_xy, sd_z = float(rng.uniform(0.002, 0.003)), float(rng.uniform(0.004, 0.006))

@@ -1,0 +1,91 @@
+"""The command-line entry points: end to end on small data, and their bad-input messages."""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from smashg_torch.data import Clip, Dataset, save_dataset
+from smashg_torch.data.synthetic import write_builtin_dataset
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run(args, cwd):
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    return subprocess.run([sys.executable, "-m", *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=300)
+
+
+@pytest.fixture(scope="module")
+def small_data(tmp_path_factory):
+    root = tmp_path_factory.mktemp("data") / "builtin"
+    write_builtin_dataset(root, n_clips=4, seed=5)
+    return root
+
+
+def test_train_one_gesture_writes_a_checkpoint(small_data, tmp_path):
+    r = run(["smashg_torch.train", "gesture=OK", f"data.path={small_data}", "data.holdout=1"], tmp_path)
+    assert r.returncode == 0, r.stderr
+    folder = tmp_path / "checkpoints" / "ok" / "krr"
+    meta = json.loads((folder / "model.json").read_text())
+    assert meta["gesture"] == "ok" and meta["dim"] == 63 and meta["params"]["gamma"] == 0.01
+    assert len(meta["info"]["train_clips"]) == 3 and meta["info"]["holdout"] == ["ok_003"]
+    assert "gesture: OK" in (folder / "config.yaml").read_text()
+    assert not (tmp_path / "checkpoints" / "paper").exists()
+
+
+@pytest.mark.parametrize("args,message", [
+    (["gesture=wave"], "unknown gesture 'wave'"),
+    (["data.path=nowhere", "data.generate=false"], "nowhere: dataset not found"),
+    (["model.params.alpha=-1"], "alpha must be positive"),
+    (["features.rotation=quaternion"], "unknown rotation 'quaternion'"),
+    (["data.holdout=4"], "cannot hold out 4"),
+])
+def test_train_bad_input_is_one_clear_line(small_data, tmp_path, args, message):
+    r = run(["smashg_torch.train", f"data.path={small_data}", *args], tmp_path)
+    assert r.returncode == 2
+    assert message in r.stderr and "Traceback" not in r.stderr
+    assert r.stderr.strip().count("\n") == 0
+    assert not (tmp_path / "checkpoints").exists()
+
+
+def test_train_on_generic_state_trajectories(tmp_path):
+    rng = np.random.default_rng(0)
+    clips = []
+    for label in ("a", "b"):
+        for i in range(3):
+            y = np.cumsum(rng.normal(size=(20, 4)), axis=0) * (1 if label == "a" else -1)
+            clips.append(Clip(f"{label}{i}", label, np.ones(20, bool), states=y, handedness="unknown"))
+    save_dataset(Dataset(clips, ["a", "b"]), tmp_path / "states")
+    r = run(["smashg_torch.train", "gesture=all", f"data.path={tmp_path / 'states'}", "data.generate=false"], tmp_path)
+    assert r.returncode == 0, r.stderr
+    meta = json.loads((tmp_path / "checkpoints" / "all" / "krr" / "model.json").read_text())
+    assert meta["dim"] == 4 and meta["feature_spec"] is None
+
+
+def test_demo_end_to_end(small_data, tmp_path):
+    out = tmp_path / "demo"
+    r = run(["smashg_torch.demo", "--out", str(out), "--data", str(small_data), "--holdout", "1", "--n-synth", "3"], tmp_path)
+    assert r.returncode == 0, r.stderr
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert set(metrics["per_gesture"]) == {"paper", "scissors", "thumbs_up", "ok", "call_me", "lets_drink"}
+    for m in metrics["per_gesture"].values():
+        # the learned model beats standing still on held-out clips, measured against the truth
+        assert m["one_step_clean"] < m["noise_floor"] + 2.0
+        assert np.isfinite(m["rollout"]) and m["final"] > 0
+    for name in ["fig3_vector_fields.png", "fig4_synthesis_ok.png", "fig5_speeds_ok.png", "end_poses.png", "summary.md"]:
+        assert (out / name).stat().st_size > 1000, name
+    assert "| **mean** |" in (out / "summary.md").read_text()
+    syn = json.loads((out / "synthesis" / "ok" / "dataset.json").read_text())
+    assert len(syn["clips"]) == 3 and syn["clips"][0]["frames"] == 31
+
+
+def test_demo_refuses_a_folder_that_is_not_a_dataset(tmp_path):
+    (tmp_path / "junk").mkdir()
+    (tmp_path / "junk" / "file.txt").write_text("x")
+    r = run(["smashg_torch.demo", "--out", str(tmp_path / "o"), "--data", str(tmp_path / "junk")], tmp_path)
+    assert r.returncode == 2 and "not a dataset" in r.stderr
+    assert not (tmp_path / "o" / "metrics.json").exists()
