@@ -46,13 +46,14 @@ class Synthesis:
     delta: float
     sigma: float
     seed: int
+    solver: str = "map"
 
     def to_dataset(self, fps: float = 15.0, model_name: str = "") -> Dataset:
         clips = []
         for i in range(len(self.z)):
             mask = np.ones(self.z.shape[1], dtype=bool)
             prov = {"source": "synthesis", "model": model_name, "gesture": self.gesture, "delta": self.delta,
-                    "sigma": self.sigma, "seed": self.seed, "start_clip": self.starts[i]}
+                    "sigma": self.sigma, "seed": self.seed, "solver": self.solver, "start_clip": self.starts[i]}
             extra = {"states_std": self.z[i]}
             if self.keypoints is not None:
                 extra["features"] = self.states[i]
@@ -80,9 +81,15 @@ def synthesize(
     steps: int = 30,
     delta: float = 1.0,
     seed: int = 0,
+    solver: str = "map",
+    rtol: float = 1e-7,
+    atol: float = 1e-9,
 ) -> Synthesis:
     """``n`` trajectories: start i is the first valid frame of ``start_clips[i % len]`` plus
-    N(0, sigma^2) noise in standardised units, then ``steps`` steps of the map."""
+    N(0, sigma^2) noise in standardised units, then ``steps`` steps of length ``delta``:
+    ``solver="map"`` iterates the study's map ``z + delta f(z)`` (numpy); ``euler``,
+    ``midpoint``, ``rk4``, ``dopri5`` integrate ``dz/dt = f(z)`` with torchdiffeq (Euler is
+    the same map, in torch)."""
     if not start_clips:
         raise SmashgError(f"no clip of gesture {model.gesture!r} to start from")
     if n < 1:
@@ -100,10 +107,15 @@ def synthesize(
         z0.append(model.standardizer.transform(states[t0]))
         roots.append(clip.keypoints[t0, 0] if clip.keypoints is not None else None)
     z0 = np.stack(z0) + sigma * rng.standard_normal((n, model.dim))
-    z = rollout(model, z0, steps, delta)
+    if solver == "map":
+        z = rollout(model, z0, steps, delta)
+    else:
+        from .dynamics import integrate
+
+        z = integrate(model.field(), z0, steps, delta, solver, rtol, atol).detach().cpu().numpy()
     raw = model.standardizer.inverse(z)
     keypoints = None
     if spec is not None:
         root = np.stack(roots)[:, None, :] if not spec.include_root else None
         keypoints = states_to_keypoints(raw, spec, root=None if root is None else np.broadcast_to(root, raw.shape[:2] + (3,)))
-    return Synthesis(z, raw, keypoints, starts, model.gesture, float(delta), float(sigma), int(seed))
+    return Synthesis(z, raw, keypoints, starts, model.gesture, float(delta), float(sigma), int(seed), solver)

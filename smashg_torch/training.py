@@ -6,7 +6,7 @@ from typing import Iterable
 import numpy as np
 
 from .data.dataset import Dataset
-from .dynamics import GestureModel, Standardizer, model_class, transition_pairs
+from .dynamics import GestureModel, Standardizer, TrainData, model_class
 from .errors import ConfigError, SmashgError
 from .features import FeatureSpec
 from .states import dataset_states
@@ -39,6 +39,7 @@ def fit_models(
     spec: FeatureSpec | None = FeatureSpec(),
     train_idx: list[int] | None = None,
     progress=None,
+    trainer: dict | None = None,
 ) -> dict[str, GestureModel]:
     """Fit a model per gesture on the training clips ``train_idx`` (default: all).
 
@@ -57,15 +58,15 @@ def fit_models(
         idx = [i for i in train_idx if g == ALL or dataset.clips[i].label == g]
         if not idx:
             raise SmashgError(f"no training clip of gesture {g!r}")
-        X, Y = transition_pairs([std.transform(states[i]) for i in idx])
+        data = TrainData.from_trajectories([std.transform(states[i]) for i in idx], trainer=trainer)
         try:
             dyn = cls(**(model_params or {}))
         except TypeError as exc:
             raise ConfigError(f"model {model_name!r}: bad parameters ({exc})") from None
-        dyn.fit(X, Y)
+        dyn.fit(data)
         info = {
             "train_clips": [dataset.clips[i].name for i in idx],
-            "pairs": int(len(X)),
+            "pairs": int(len(data.X)),
             "dataset": str(dataset.root) if dataset.root else None,
             "labels": list(dataset.labels),
         }

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from sklearn.kernel_ridge import KernelRidge
 
-from smashg_torch.dynamics import GestureModel, Standardizer, load_model, model_class, transition_pairs
+from smashg_torch.dynamics import GestureModel, Standardizer, TrainData, load_model, model_class, transition_pairs
 from smashg_torch.dynamics.krr import KRRDynamics
 from smashg_torch.errors import ConfigError, SmashgError
 
@@ -31,11 +31,11 @@ def test_pairs_skip_gaps():
 def test_krr_equals_sklearn_and_study_form(rng):
     X, Y = transition_pairs(spiral(rng))
     Z = rng.normal(size=(17, X.shape[1]))
-    res = KRRDynamics(alpha=0.1, gamma=0.01).fit(X, Y)
+    res = KRRDynamics(alpha=0.1, gamma=0.01).fit(TrainData(X, Y))
     ref = KernelRidge(alpha=0.1, kernel="rbf", gamma=0.01).fit(X, Y - X)
     np.testing.assert_allclose(res.f(Z), ref.predict(Z), rtol=0, atol=1e-12)
     # the study's code regressed the next state itself: next = g(y), so f = g(y) - y
-    nxt = KRRDynamics(alpha=0.1, gamma=0.01, target="next").fit(X, Y)
+    nxt = KRRDynamics(alpha=0.1, gamma=0.01, target="next").fit(TrainData(X, Y))
     g = KernelRidge(alpha=0.1, kernel="rbf", gamma=0.01).fit(X, Y)
     np.testing.assert_allclose(Z + nxt.f(Z), g.predict(Z), rtol=0, atol=1e-12)
     # kernel ridge is linear in its targets: the next-state fit is the residual fit plus the
@@ -50,7 +50,7 @@ def test_save_load_predicts_exactly_the_same(rng, tmp_path):
     trajs = spiral(rng)
     std = Standardizer.fit(np.concatenate(trajs))
     X, Y = transition_pairs([std.transform(t) for t in trajs])
-    model = GestureModel(KRRDynamics(alpha=0.3, gamma=0.05, kernel="laplacian").fit(X, Y), std, "spin", None, {"k": 1})
+    model = GestureModel(KRRDynamics(alpha=0.3, gamma=0.05, kernel="laplacian").fit(TrainData(X, Y)), std, "spin", None, {"k": 1})
     model.save(tmp_path / "m")
     back = load_model(tmp_path / "m")
     Z = rng.normal(size=(9, 5))
@@ -75,6 +75,6 @@ def test_bad_hyperparameters_and_names(tmp_path):
 def test_krr_learns_the_linear_step(rng):
     trajs = spiral(rng, n=8)
     X, Y = transition_pairs(trajs)
-    m = KRRDynamics(alpha=1e-3, gamma=0.05).fit(X, Y)
+    m = KRRDynamics(alpha=1e-3, gamma=0.05).fit(TrainData(X, Y))
     err = np.abs(X + m.f(X) - Y).mean()
     assert err < 0.5 * np.abs(Y - X).mean()  # far better than predicting no motion

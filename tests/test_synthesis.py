@@ -88,3 +88,16 @@ def test_shared_standardizer(rng):
         np.testing.assert_allclose(m.standardizer.mean, std.mean)
     X, _ = transition_pairs([std.transform(c.states) for c in ds.clips])
     assert models["all"].info["pairs"] == len(X)
+
+
+@pytest.mark.parametrize("solver", ["euler", "rk4"])
+def test_synthesis_with_a_solver(rng, solver):
+    ds = state_dataset(rng)
+    model = fit_models(ds, ["slow"], spec=None)["slow"]
+    a = synthesize(model, ds.by_label("slow"), n=3, steps=10, delta=0.5, seed=2)
+    b = synthesize(model, ds.by_label("slow"), n=3, steps=10, delta=0.5, seed=2, solver=solver)
+    if solver == "euler":  # the same map, computed by torchdiffeq
+        np.testing.assert_allclose(b.z, a.z, atol=1e-10)
+    else:  # a different integrator of the same field: close, not equal
+        assert 0 < np.abs(b.z - a.z).max() < 0.5
+    assert b.to_dataset().clips[0].provenance["solver"] == solver

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import os
 from dataclasses import dataclass
+from dataclasses import field as dc_field
 from pathlib import Path
 from typing import Callable, Iterable
 
@@ -73,17 +74,53 @@ def transition_pairs(trajectories: Iterable[np.ndarray]) -> tuple[np.ndarray, np
     return np.concatenate(xs), np.concatenate(ys)
 
 
+@dataclass
+class TrainData:
+    """What a model may learn from, all in standardised units.
+
+    ``X``, ``Y``: (N, D) pairs ``y[t]``, ``y[t+1]`` (never across a gap); ``trajectories``: the
+    training clips as (T, D) arrays with NaN rows at dropped frames (for models trained on
+    windows, e.g. the neural ODE); ``val_trajectories``: clips held out for early stopping
+    (may be empty); ``trainer``: training settings (epochs, learning rate, accelerator, seed,
+    log folder ...) for the models that train by gradient descent.
+    """
+
+    X: np.ndarray
+    Y: np.ndarray
+    trajectories: list[np.ndarray] = dc_field(default_factory=list)
+    val_trajectories: list[np.ndarray] = dc_field(default_factory=list)
+    trainer: dict = dc_field(default_factory=dict)
+
+    @classmethod
+    def from_trajectories(cls, train: list[np.ndarray], val: list[np.ndarray] | None = None, trainer: dict | None = None):
+        X, Y = transition_pairs(train)
+        return cls(X, Y, list(train), list(val or []), dict(trainer or {}))
+
+
 class DynamicsModel:
-    """Protocol: ``fit(X, Y)`` on standardised pairs, ``f(Z)`` the residual field, arrays for saving."""
+    """Protocol for a dynamics model over standardised states (any dimension D).
+
+    A model is one small class registered with :func:`register`: it fits from
+    :class:`TrainData`, exposes its vector field as a torch module (:meth:`field`), and
+    saves as named arrays plus JSON-able hyperparameters. ``f`` (numpy) comes for free.
+    """
 
     name = "base"
 
-    def fit(self, X: np.ndarray, Y: np.ndarray) -> "DynamicsModel":
+    def fit(self, data: TrainData) -> "DynamicsModel":
+        raise NotImplementedError
+
+    def field(self):
+        """The fitted vector field as a :class:`~smashg_torch.dynamics.field.VectorField`
+        (float64 buffers; ``.float()`` for float32)."""
         raise NotImplementedError
 
     def f(self, Z: np.ndarray) -> np.ndarray:
         """(N, D) standardised states -> (N, D) residuals, so that next = Z + f(Z)."""
-        raise NotImplementedError
+        import torch
+
+        with torch.no_grad():
+            return self.field().f(torch.as_tensor(np.asarray(Z, dtype=np.float64))).numpy()
 
     def params(self) -> dict:
         """JSON-able hyperparameters; ``cls(**params())`` rebuilds an unfitted twin."""
@@ -122,6 +159,12 @@ class GestureModel:
     def step(self, Z: np.ndarray, delta: float = 1.0) -> np.ndarray:
         """One step of the map ``Z + delta f(Z)`` in standardised units. Z: (N, D)."""
         return Z + delta * self.dynamics.f(Z)
+
+    def field(self):
+        """The vector field ``dz/dt = f(z)`` as a torch module (cached)."""
+        if getattr(self, "_field", None) is None:
+            self._field = self.dynamics.field()
+        return self._field
 
     def save(self, folder: str | os.PathLike) -> Path:
         """Write ``model.npz`` + ``model.json`` into ``folder``; each file is written under a

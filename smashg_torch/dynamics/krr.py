@@ -2,11 +2,13 @@
 from __future__ import annotations
 
 import numpy as np
+import torch
 from sklearn.kernel_ridge import KernelRidge
 from sklearn.metrics.pairwise import pairwise_kernels
 
 from ..errors import ConfigError
-from .base import DynamicsModel, register
+from .base import DynamicsModel, TrainData, register
+from .field import VectorField
 
 KERNELS = ("rbf", "laplacian", "linear")
 TARGETS = ("residual", "next")
@@ -38,8 +40,9 @@ class KRRDynamics(DynamicsModel):
     def sklearn_estimator(self) -> KernelRidge:
         return KernelRidge(alpha=self.alpha, kernel=self.kernel, gamma=self.gamma)
 
-    def fit(self, X: np.ndarray, Y: np.ndarray) -> "KRRDynamics":
-        """X: (N, D) states y[t]; Y: (N, D) next states y[t+1] (standardised)."""
+    def fit(self, data: TrainData) -> "KRRDynamics":
+        """Fit on the pairs ``data.X`` (N, D) -> ``data.Y`` (N, D), standardised."""
+        X, Y = data.X, data.Y
         est = self.sklearn_estimator().fit(X, Y - X if self.target == "residual" else Y)
         self.X_fit = np.asarray(est.X_fit_, dtype=np.float64)
         self.dual_coef = np.asarray(est.dual_coef_, dtype=np.float64)
@@ -55,6 +58,11 @@ class KRRDynamics(DynamicsModel):
         out = self._kernel(Z) @ self.dual_coef
         return out if self.target == "residual" else out - Z
 
+    def field(self) -> "KRRField":
+        if self.X_fit is None:
+            raise RuntimeError("krr: model is not fitted")
+        return KRRField(self.X_fit, self.dual_coef, self.gamma, self.kernel, self.target)
+
     def params(self) -> dict:
         return {"alpha": self.alpha, "gamma": self.gamma, "kernel": self.kernel, "target": self.target}
 
@@ -63,3 +71,30 @@ class KRRDynamics(DynamicsModel):
 
     def set_arrays(self, arrays: dict[str, np.ndarray]) -> None:
         self.X_fit, self.dual_coef = arrays["X_fit"], arrays["dual_coef"]
+
+
+class KRRField(VectorField):
+    """The fitted kernel ridge model in torch: ``f(z) = k(z, X_fit) @ dual_coef`` (minus ``z``
+    for the next-state form). Same arrays, same kernel as scikit-learn, so it can be
+    integrated, differentiated and exported."""
+
+    def __init__(self, X_fit: np.ndarray, dual_coef: np.ndarray, gamma: float, kernel: str, target: str):
+        super().__init__()
+        self.register_buffer("X_fit", torch.as_tensor(X_fit, dtype=torch.float64))
+        self.register_buffer("dual_coef", torch.as_tensor(dual_coef, dtype=torch.float64))
+        self.gamma, self.kernel, self.residual = gamma, kernel, target == "residual"
+        self.dim = int(X_fit.shape[1])
+
+    def kernel_matrix(self, z: torch.Tensor) -> torch.Tensor:
+        """(B, D) -> (B, N) kernel values against the training inputs."""
+        if self.kernel == "linear":
+            return z @ self.X_fit.T
+        if self.kernel == "laplacian":
+            return torch.exp(-self.gamma * (z[:, None, :] - self.X_fit[None]).abs().sum(-1))
+        # |z - x|^2 expanded: one matmul instead of a (B, N, D) difference tensor
+        sq = (z * z).sum(-1, keepdim=True) - 2 * z @ self.X_fit.T + (self.X_fit * self.X_fit).sum(-1)
+        return torch.exp(-self.gamma * sq.clamp_min(0))
+
+    def f(self, z: torch.Tensor) -> torch.Tensor:
+        out = self.kernel_matrix(z) @ self.dual_coef
+        return out if self.residual else out - z
