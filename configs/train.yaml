@@ -1,9 +1,11 @@
 # python -m smashg_torch.train gesture=ok            (one gesture)
 # python -m smashg_torch.train gesture=all           (each gesture + one model for all)
 # python -m smashg_torch.train data.path=my_dataset model.params.gamma=0.02
+# python -m smashg_torch.train +experiment=study        (configs/experiment/study.yaml)
 defaults:
   - data: builtin
   - model: krr
+  - trainer: default
   - _self_
 
 gesture: all            # a label of the dataset, or "all"

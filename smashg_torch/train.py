@@ -37,8 +37,11 @@ def run(cfg: DictConfig) -> dict:
         raise ConfigError(f"features: {exc}") from None
     train_idx, test_idx = split_holdout(dataset, cfg.data.holdout)
     params = OmegaConf.to_container(cfg.model.params, resolve=True)
+    trainer = OmegaConf.to_container(cfg.trainer, resolve=True)
+    if not trainer.get("log_dir"):
+        trainer["log_dir"] = str(Path(cfg.checkpoint_dir) / "{gesture}" / cfg.model.name / "logs")
     models = fit_models(dataset, gestures, cfg.model.name, params, spec, train_idx,
-                        progress=lambda g: print(f"  trained {cfg.model.name} for {g}", flush=True))
+                        progress=lambda g: print(f"  trained {cfg.model.name} for {g}", flush=True), trainer=trainer)
     out = {}
     print(f"\n{'gesture':<12} {'pairs':>6} {'held-out one-step error':>24}")
     for g, model in models.items():

@@ -58,7 +58,10 @@ def fit_models(
         idx = [i for i in train_idx if g == ALL or dataset.clips[i].label == g]
         if not idx:
             raise SmashgError(f"no training clip of gesture {g!r}")
-        data = TrainData.from_trajectories([std.transform(states[i]) for i in idx], trainer=trainer)
+        settings = dict(trainer or {})
+        if settings.get("log_dir"):  # "{gesture}" in the folder name is filled in per model
+            settings["log_dir"] = str(settings["log_dir"]).replace("{gesture}", g)
+        data = TrainData.from_trajectories([std.transform(states[i]) for i in idx], trainer=settings)
         try:
             dyn = cls(**(model_params or {}))
         except TypeError as exc:
