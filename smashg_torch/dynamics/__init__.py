@@ -1,8 +1,8 @@
 """Dynamics models ``y[t+1] = y[t] + f(y[t])`` over standardised states, registered by name."""
-from . import krr  # noqa: F401  (registers "krr")
-from .base import (MODEL_REGISTRY, DynamicsModel, GestureModel, Standardizer, TrainData, load_model, model_class,
+from . import krr  # noqa: F401  (registers "krr"; the others are imported on first use)
+from .base import (BUILTIN_MODELS, MODEL_REGISTRY, DynamicsModel, GestureModel, Standardizer, TrainData, load_model, model_class,
                    register, transition_pairs)
 from .field import SOLVERS, VectorField, integrate
 
-__all__ = ["MODEL_REGISTRY", "SOLVERS", "DynamicsModel", "GestureModel", "Standardizer", "TrainData", "VectorField",
+__all__ = ["BUILTIN_MODELS", "MODEL_REGISTRY", "SOLVERS", "DynamicsModel", "GestureModel", "Standardizer", "TrainData", "VectorField",
            "integrate", "load_model", "model_class", "register", "transition_pairs"]

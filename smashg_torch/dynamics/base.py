@@ -19,6 +19,9 @@ from ..errors import ConfigError, SmashgError
 from ..fileio import atomic_write
 
 MODEL_REGISTRY: dict[str, type] = {}
+#: models shipped with the package; each lives in ``smashg_torch/dynamics/<name>.py`` and is
+#: imported on first use (so gpytorch is only loaded when a GP is asked for)
+BUILTIN_MODELS = ("krr", "rff", "gp", "node")
 CHECKPOINT_FORMAT = "smashg-dynamics"
 
 
@@ -34,8 +37,14 @@ def register(name: str) -> Callable[[type], type]:
 
 
 def model_class(name: str) -> type:
+    """The model class registered as ``name`` (importing a built-in model's module on demand)."""
+    if name not in MODEL_REGISTRY and name in BUILTIN_MODELS:
+        import importlib
+
+        importlib.import_module(f"{__package__}.{name}")
     if name not in MODEL_REGISTRY:
-        raise ConfigError(f"unknown model {name!r}; available: {', '.join(sorted(MODEL_REGISTRY))}")
+        names = sorted(set(MODEL_REGISTRY) | set(BUILTIN_MODELS))
+        raise ConfigError(f"unknown model {name!r}; available: {', '.join(names)}")
     return MODEL_REGISTRY[name]
 
 
