@@ -21,3 +21,18 @@ hydra:
     dir: runs/train/${now:%Y-%m-%d_%H-%M-%S}
   job:
     chdir: false
+  help:
+    app_name: smashg_torch.train
+    header: |
+      python -m smashg_torch.train [KEY=VALUE ...]
+
+      Learn a dynamics model y[t+1] = y[t] + f(y[t]) per gesture on standardised
+      rotation-invariant hand features (or on generic state trajectories), and save it to
+      <checkpoint_dir>/<gesture>/<model>/ (model.npz, model.json, config.yaml).
+      With no data given, the built-in synthetic gestures are made in data/builtin.
+    footer: |
+      Examples:
+        python -m smashg_torch.train gesture=ok
+        python -m smashg_torch.train gesture=all model=krr model.params.gamma=0.02
+        python -m smashg_torch.train +experiment=study
+        python -m smashg_torch.train data.path=my_dataset data.generate=false data.holdout=0
