@@ -1,0 +1,74 @@
+"""The hand pose backend protocol and its registry.
+
+A backend is one small class with ``estimate(frame_bgr) -> HandResult | None``, registered by
+name; nothing else needs to change to add one. For example a Zimmermann & Brox network
+exported to ONNX can reuse the MediaPipe palm detector and crop, and convert its keypoints at
+the edge::
+
+    from smashg_torch.layout import from_zimmermann
+    from smashg_torch.pose import HandResult, MediaPipeHands, create_backend, load_session, register_backend
+    from smashg_torch.pose.crop import crop_image, crop_to_image
+
+    @register_backend("zimmermann")
+    class ZimmermannBackend:
+        def __init__(self, model_path, providers=None):
+            self.detector = MediaPipeHands(providers=providers)
+            self.session = load_session(model_path, providers)
+        def estimate(self, frame_bgr):
+            rects = self.detector.detect(frame_bgr)          # palm -> rotated hand crops
+            if not rects:
+                return None
+            crop = crop_image(frame_bgr, rects[0], (256, 256))
+            uv, xyz = ...                                      # run self.session on crop
+            uv, xyz = from_zimmermann(uv), from_zimmermann(xyz)  # -> canonical order
+            ...                                                # crop_to_image(uv, rects[0], (256, 256))
+            return HandResult(...)
+
+    backend = create_backend("zimmermann", model_path="hand3d.onnx")
+"""
+from __future__ import annotations
+
+import importlib
+from typing import Callable, Protocol, runtime_checkable
+
+import numpy as np
+
+from ..errors import ConfigError
+from .result import HandResult
+
+
+@runtime_checkable
+class PoseBackend(Protocol):
+    """Estimates one hand per frame. ``frame_bgr``: (H, W, 3) uint8, OpenCV's BGR order."""
+
+    def estimate(self, frame_bgr: np.ndarray) -> HandResult | None:
+        """The most confident hand in the frame, or None when there is none."""
+        ...
+
+
+BACKEND_REGISTRY: dict[str, Callable[..., PoseBackend]] = {}
+#: backends shipped with the package: name -> module that registers it when imported
+BUILTIN_BACKENDS = {"mediapipe": "smashg_torch.pose.estimator", "mediapipe-lite": "smashg_torch.pose.estimator"}
+
+
+def register_backend(name: str) -> Callable[[Callable[..., PoseBackend]], Callable[..., PoseBackend]]:
+    """Decorator: make a backend class (or factory) available as ``create_backend(name, ...)``."""
+
+    def wrap(factory):
+        BACKEND_REGISTRY[name] = factory
+        return factory
+
+    return wrap
+
+
+def available_backends() -> tuple[str, ...]:
+    return tuple(sorted(set(BACKEND_REGISTRY) | set(BUILTIN_BACKENDS)))
+
+
+def create_backend(name: str, **kwargs) -> PoseBackend:
+    """Build the backend registered as ``name`` with keyword arguments ``kwargs``."""
+    if name not in BACKEND_REGISTRY and name in BUILTIN_BACKENDS:
+        importlib.import_module(BUILTIN_BACKENDS[name])
+    if name not in BACKEND_REGISTRY:
+        raise ConfigError(f"unknown pose backend {name!r}; available: {', '.join(available_backends())}")
+    return BACKEND_REGISTRY[name](**kwargs)
