@@ -1,0 +1,229 @@
+"""Solver comparison: metrics on known fields, on a trained model, the command's files and bad input."""
+import csv
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from scipy.linalg import expm
+
+from smashg_torch import compare as compare_cmd
+from smashg_torch.compare import COLUMNS, compare_solvers, run_comparison
+from smashg_torch.data import Clip, Dataset, load_dataset, save_dataset
+from smashg_torch.data.synthetic import write_builtin_dataset
+from smashg_torch.dynamics import DynamicsModel, GestureModel, Standardizer, VectorField, load_model
+from smashg_torch.errors import SmashgError
+from smashg_torch.features import FeatureSpec
+from smashg_torch.rollout import load_setup, start_states
+from smashg_torch.states import split_holdout
+from smashg_torch.training import fit_models
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+class LinearField(VectorField):
+    def __init__(self, A):
+        super().__init__()
+        self.register_buffer("A", torch.as_tensor(np.atleast_2d(A), dtype=torch.float64))
+        self.dim = self.A.shape[0]
+
+    def f(self, z):
+        return z @ self.A.T
+
+
+class CubicField(VectorField):
+    dim = 1
+
+    def f(self, z):
+        return -z**3
+
+
+class FieldDynamics(DynamicsModel):
+    """A hand-made model around a given field (whose exact solution is known)."""
+
+    name = "toy"
+
+    def __init__(self, field):
+        self._field = field
+
+    def field(self):
+        return self._field
+
+
+def toy_model(field) -> GestureModel:
+    return GestureModel(FieldDynamics(field), Standardizer(np.zeros(field.dim), np.ones(field.dim)), "toy", None, {})
+
+
+def linear_model(A) -> GestureModel:
+    return toy_model(LinearField(A))
+
+
+def by(rows, solver, delta):
+    return next(r for r in rows if r["solver"] == solver and r["delta"] == delta)
+
+
+SPIRAL = np.array([[-0.1, 1.0], [-1.0, -0.1]])
+
+
+def test_reference_is_exact_and_solver_orders_show_in_the_deviation():
+    z0 = np.array([[1.0, 0.5], [-0.3, 0.8]])
+    c = run_comparison(linear_model(SPIRAL), z0, deltas=[0.05, 0.1], solvers=["euler", "rk4", "dopri5"], horizon=5.0)
+    exact = np.stack([z0 @ expm(SPIRAL * t).T for t in c.ref_times], axis=1)
+    np.testing.assert_allclose(c.ref, exact, atol=1e-8)
+    assert by(c.rows, "euler", 0.1)["deviation"] / by(c.rows, "euler", 0.05)["deviation"] == pytest.approx(2, rel=0.1)
+    assert by(c.rows, "rk4", 0.1)["deviation"] / by(c.rows, "rk4", 0.05)["deviation"] == pytest.approx(16, rel=0.15)
+    assert by(c.rows, "dopri5", 0.1)["deviation"] < 1e-6
+    assert [(r["solver"], r["delta"]) for r in c.rows] == [(s, d) for s in ("euler", "rk4", "dopri5") for d in (0.05, 0.1)]
+    assert all(list(r) == COLUMNS for r in c.rows)
+    assert not any(r["diverged"] for r in c.rows) and all(math.isnan(r["diverged_at"]) for r in c.rows)
+    # smooth runs: jitter is the squared acceleration, close to the reference's on the same grid
+    r = by(c.rows, "rk4", 0.05)
+    assert r["jitter"] == pytest.approx(r["ref_jitter"], rel=1e-3)
+
+
+def test_divergence_is_detected_for_a_stiff_field_at_large_delta():
+    # dz/dt = -3 z: Euler's factor 1 - 3 delta leaves the unit circle for delta > 2/3
+    rows = compare_solvers(linear_model([[-3.0]]), np.array([[1.0], [0.5]]), deltas=[0.25, 1.0], solvers=["euler", "rk4"], horizon=6.0)
+    assert not by(rows, "euler", 0.25)["diverged"] and not by(rows, "rk4", 0.25)["diverged"]
+    bad = by(rows, "euler", 1.0)
+    # |z| grows as 2^k; the bound is 3 x max |z0| = 3, first passed at k = 2
+    assert bad["diverged"] and bad["diverged_at"] == 2.0 and bad["max_abs_z"] == 64.0
+    assert bad["jitter"] > 1000 * bad["ref_jitter"]
+    assert bad["reached"] == 0 and math.isnan(bad["t_terminal"])
+
+
+def test_non_finite_values_count_as_divergence():
+    # dz/dt = -z^3 from 3 decays as 3 / sqrt(1 + 18 t), but Euler with delta 1 overshoots:
+    # 3, -24, 13800, -2.6e12, 1.8e37, -5.6e111, inf (overflow at k = 6), then nan
+    c = run_comparison(toy_model(CubicField()), np.array([[3.0]]), deltas=[0.01, 1.0], solvers=["euler"], horizon=10.0, bound=math.inf)
+    np.testing.assert_allclose(c.ref[0, :, 0], 3 / np.sqrt(1 + 18 * c.ref_times), rtol=1e-7)
+    ok, r = by(c.rows, "euler", 0.01), by(c.rows, "euler", 1.0)
+    assert not ok["diverged"] and ok["deviation"] < 0.01
+    assert r["diverged"] and r["diverged_at"] == 6.0
+    assert r["deviation"] == math.inf and r["jitter"] == math.inf and r["max_abs_z"] == math.inf
+
+
+def test_time_to_reach_the_terminal_pose():
+    # dz/dt = -z/2 from 1: within 0.1 of the final state (about 0) once exp(-t/2) <= 0.1, t >= 4.6
+    rows = compare_solvers(linear_model([[-0.5]]), np.array([[1.0]]), deltas=[0.25], solvers=["rk4"], horizon=20.0, terminal_tol=0.1)
+    assert rows[0]["t_terminal"] == 4.75 and rows[0]["ref_t_terminal"] == 4.75 and rows[0]["reached"] == 1
+
+
+def test_bad_arguments_of_the_function():
+    m = linear_model([[-1.0]])
+    with pytest.raises(SmashgError, match="delta 0.7 does not divide the horizon 3"):
+        compare_solvers(m, np.ones((1, 1)), deltas=[0.7], horizon=3.0)
+    with pytest.raises(SmashgError, match="unknown solver 'heun'"):
+        compare_solvers(m, np.ones((1, 1)), deltas=[1.0], solvers=["heun"], horizon=3.0)
+    with pytest.raises(SmashgError, match="start states have D=2 but the model expects D=1"):
+        compare_solvers(m, np.ones((1, 2)), deltas=[1.0], horizon=3.0)
+    with pytest.raises(SmashgError, match="delta must be positive"):
+        compare_solvers(m, np.ones((1, 1)), deltas=[0.0], horizon=3.0)
+
+
+@pytest.fixture(scope="module")
+def env(tmp_path_factory):
+    base = tmp_path_factory.mktemp("compare")
+    hand = base / "hand"
+    write_builtin_dataset(hand, n_clips=3, seed=1)
+    ds = load_dataset(hand)
+    train_idx, _ = split_holdout(ds, 1)
+    model = fit_models(ds, ["ok"], "krr", spec=FeatureSpec(), train_idx=train_idx)["ok"]
+    model.save(base / "ckpt" / "ok" / "krr")
+    bad = GestureModel(model.dynamics, model.standardizer, "ok", {"rotation": "6d", "include_root": False}, dict(model.info))
+    bad.save(base / "ckpt_6d" / "ok" / "krr")
+    rng = np.random.default_rng(0)
+    clips = [Clip(f"ok{i}", "ok", np.ones(20, bool), states=np.cumsum(rng.normal(size=(20, 4)), axis=0), handedness="unknown") for i in range(3)]
+    save_dataset(Dataset(clips, ["ok"]), base / "states")
+    fit_models(load_dataset(base / "states"), ["ok"], "krr", spec=None)["ok"].save(base / "ckpt_state" / "ok" / "krr")
+    return base
+
+
+def test_rk4_beats_euler_on_a_trained_model(env):
+    setup = load_setup("ok", "krr", str(env / "ckpt"), str(env / "hand"))
+    z0 = start_states(setup, n=3, sigma=0.1, seed=0)
+    rows = compare_solvers(setup.model, z0, deltas=[0.25, 0.5, 1.0], solvers=["euler", "rk4"], horizon=10.0)
+    euler = [by(rows, "euler", d)["deviation"] for d in (0.25, 0.5, 1.0)]
+    assert euler[0] < euler[1] < euler[2]
+    for d, e in zip((0.25, 0.5, 1.0), euler):
+        assert by(rows, "rk4", d)["deviation"] < e / 10
+    assert not any(r["diverged"] for r in rows)
+
+
+def run_main(argv, capsys):
+    try:
+        compare_cmd.main([str(a) for a in argv])
+        code = 0
+    except SystemExit as exc:
+        code = exc.code
+    cap = capsys.readouterr()
+    return code, cap.out, cap.err
+
+
+def test_compare_command_writes_table_csv_json_and_plots(env, tmp_path):
+    out = tmp_path / "cmp"
+    args = ["--gesture", "ok", "--deltas", "1,0.5", "--solvers", "euler,rk4", "--horizon", "6", "--n", "2",
+            "--checkpoints", env / "ckpt", "--data", env / "hand", "--out", out]
+    r = subprocess.run([sys.executable, "-m", "smashg_torch.compare", *map(str, args)], cwd=tmp_path, capture_output=True, text=True,
+                       env=dict(os.environ, PYTHONPATH=str(ROOT)), timeout=120)
+    assert r.returncode == 0, r.stderr
+    with open(out / "compare.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [(x["solver"], float(x["delta"]), int(x["steps"])) for x in rows] == [("euler", 0.5, 12), ("euler", 1.0, 6), ("rk4", 0.5, 12), ("rk4", 1.0, 6)]
+    assert list(rows[0]) == COLUMNS and all(x["diverged"] == "false" and x["n"] == "2" for x in rows)
+    md = (out / "compare.md").read_text()
+    table = [line for line in md.splitlines() if line.startswith("|")]
+    assert len(table) == 2 + 4 and table[0].startswith("| solver | delta | steps | jitter |")
+    assert table[2].startswith("| euler | 0.5 | 12 |") and table[5].startswith("| rk4 | 1 | 6 |")
+    assert "\n".join(table) in r.stdout and "reference: dopri5 rtol 1e-09, atol 1e-11" in r.stdout
+    cfg = json.loads((out / "compare.json").read_text())
+    assert cfg["deltas"] == [0.5, 1.0] and cfg["solvers"] == ["euler", "rk4"] and cfg["horizon"] == 6 and len(cfg["rows"]) == 4
+    for s in ("euler", "rk4"):
+        assert (out / f"speeds_{s}.png").stat().st_size > 1000
+    # the numbers are those of compare_solvers on the same starts
+    setup = load_setup("ok", "krr", str(env / "ckpt"), str(env / "hand"))
+    direct = compare_solvers(load_model(env / "ckpt" / "ok" / "krr"), start_states(setup, 2, 0.1, 0), [0.5, 1.0], ["euler", "rk4"], 6.0)
+    for row, d in zip(rows, direct):
+        assert float(row["deviation"]) == pytest.approx(d["deviation"], rel=1e-5)
+        assert float(row["jitter"]) == pytest.approx(d["jitter"], rel=1e-5)
+
+
+def test_compare_on_state_data(env, tmp_path, capsys):
+    code, out, err = run_main(["--gesture", "ok", "--deltas", "1,2", "--solvers", "midpoint", "--horizon", "4", "--n", "1",
+                               "--checkpoints", env / "ckpt_state", "--data", env / "states", "--out", tmp_path / "c"], capsys)
+    assert code == 0, err
+    assert "| midpoint | 2 | 2 |" in out and (tmp_path / "c" / "speeds_midpoint.png").is_file()
+
+
+BAD = [
+    (["--model", "nosuch"], "unknown model 'nosuch'; available: gp, krr, node, rff"),
+    (["--solvers", "euler,rk45"], "unknown solver 'rk45'; choose one of euler, midpoint, rk4, dopri5"),
+    (["--gesture", "wave"], "unknown gesture 'wave'"),
+    (["--deltas", "0.5,0"], "delta must be positive, got 0"),
+    (["--deltas", "0.5,-1"], "delta must be positive, got -1"),
+    (["--deltas", "0.5,fast"], "--deltas: not a comma-separated list of numbers"),
+    (["--deltas", "0.7"], "delta 0.7 does not divide the horizon 6"),
+    (["--horizon", "0"], "horizon must be positive, got 0"),
+    (["--n", "0"], "n must be >= 1, got 0"),
+    (["--checkpoints", "{base}/nowhere"], "no trained 'krr' model for gesture 'ok' in {base}/nowhere/ok/krr; train it first"),
+    (["--checkpoints", "{base}/ckpt_6d"], "gives 66 hand features but the model has dimension 63"),
+    (["--checkpoints", "{base}/ckpt_state"], "was trained on 4-D state trajectories, but {base}/hand holds hand keypoints"),
+    (["--data", "{base}/states"], "was trained on hand features, but {base}/states holds 4-D state trajectories"),
+]
+
+
+@pytest.mark.parametrize("extra,message", BAD, ids=[m[:30] for _, m in BAD])
+def test_bad_input_is_one_clear_line_and_leaves_no_output(env, tmp_path, capsys, extra, message):
+    argv = ["--gesture", "ok", "--deltas", "1,2", "--horizon", "6", "--n", "1", "--checkpoints", env / "ckpt", "--data", env / "hand",
+            "--out", tmp_path / "runs" / "out"]
+    argv += [a.format(base=env) for a in extra]
+    code, _, err = run_main(argv, capsys)
+    assert code == 2
+    assert message.format(base=env) in err and "Traceback" not in err
+    assert err.startswith("error: ") and err.strip().count("\n") == 0
+    assert not (tmp_path / "runs").exists()

@@ -1,0 +1,243 @@
+"""The rollout command: the delta = 1 Euler identity through its files, the output format, bad input."""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from smashg_torch import rollout as rollout_cmd
+from smashg_torch.data import Clip, Dataset, load_dataset, save_dataset
+from smashg_torch.data.synthetic import write_builtin_dataset
+from smashg_torch.dynamics import MODEL_REGISTRY, DynamicsModel, GestureModel, Standardizer, VectorField, load_model, register
+from smashg_torch.features import FeatureSpec, decode
+from smashg_torch.states import split_holdout
+from smashg_torch.synthesis import rollout, synthesize
+from smashg_torch.training import fit_models
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def state_dataset(root, D=4, labels=("ok", "other"), clip_labels=None, seed=0):
+    rng = np.random.default_rng(seed)
+    clips = []
+    for label in clip_labels or labels:
+        for i in range(3):
+            y = np.cumsum(0.3 * rng.normal(size=(20, D)), axis=0)
+            clips.append(Clip(f"{label}{i}", label, np.ones(20, bool), states=y, handedness="unknown"))
+    save_dataset(Dataset(clips, list(labels)), root)
+    return root
+
+
+@pytest.fixture(scope="module")
+def env(tmp_path_factory):
+    """Small hand data with a krr model for 'ok', a state dataset with its model, and broken checkpoints."""
+    base = tmp_path_factory.mktemp("rollout")
+    hand = base / "hand"
+    write_builtin_dataset(hand, n_clips=3, seed=1)
+    ds = load_dataset(hand)
+    train_idx, _ = split_holdout(ds, 1)
+    model = fit_models(ds, ["ok"], "krr", spec=FeatureSpec(), train_idx=train_idx)["ok"]
+    model.save(base / "ckpt" / "ok" / "krr")
+    # a checkpoint whose feature configuration (6d: 66 values) does not match its dimension (63)
+    bad = GestureModel(model.dynamics, model.standardizer, "ok", {"rotation": "6d", "include_root": False}, dict(model.info))
+    bad.save(base / "ckpt_6d" / "ok" / "krr")
+    # start clips that are not in the dataset: the gesture's clips are used instead
+    other = GestureModel(model.dynamics, model.standardizer, "ok", model.feature_spec, dict(model.info, train_clips=["elsewhere"]))
+    other.save(base / "ckpt_other" / "ok" / "krr")
+    states = state_dataset(base / "states")
+    smodel = fit_models(load_dataset(states), ["ok"], "krr", spec=None)["ok"]
+    smodel.save(base / "ckpt_state" / "ok" / "krr")
+    state_dataset(base / "states5", D=5)
+    state_dataset(base / "states_no_ok", clip_labels=["other"])
+    return base
+
+
+class DecayField(VectorField):
+    def __init__(self, rate, dim):
+        super().__init__()
+        self.rate, self.dim = rate, dim
+
+    def f(self, z):
+        return self.rate * z
+
+
+class DecayDynamics(DynamicsModel):
+    """dz/dt = rate * z, registered for one test only (Euler with delta > 2 / |rate| diverges)."""
+
+    def __init__(self, rate=-3.0, dim=4):
+        self.rate, self.dim = float(rate), int(dim)
+
+    def field(self):
+        return DecayField(self.rate, self.dim)
+
+    def params(self):
+        return {"rate": self.rate, "dim": self.dim}
+
+    def arrays(self):
+        return {}
+
+    def set_arrays(self, arrays):
+        pass
+
+
+@pytest.fixture
+def decay_checkpoint(tmp_path):
+    register("test_decay")(DecayDynamics)
+    model = GestureModel(DecayDynamics(), Standardizer(np.zeros(4), np.ones(4)), "ok", None, {"train_clips": ["ok0"]})
+    model.save(tmp_path / "ckpt" / "ok" / "test_decay")
+    yield tmp_path / "ckpt"
+    MODEL_REGISTRY.pop("test_decay")
+
+
+def test_a_diverging_rollout_is_saved_with_its_non_finite_frames_masked(env, tmp_path, capsys, decay_checkpoint):
+    # Euler's factor 1 - 3 delta = -2 per step: 2^k overflows to inf after about 1024 steps, then nan
+    out = tmp_path / "d"
+    code, _, err = run_main(["--gesture", "ok", "--model", "test_decay", "--solver", "euler", "--delta", "1", "--steps", "1100",
+                             "--n", "2", "--checkpoints", decay_checkpoint, "--data", env / "states", "--out", out], capsys)
+    assert code == 0, err
+    assert "warning: 2 of 2 trajectories left the finite numbers (diverged)" in err
+    ds = load_dataset(out / "trajectories")
+    for clip in ds.clips:
+        assert 1000 < clip.mask.sum() < 1100 and clip.mask[:1000].all() and not clip.mask[-1]
+    assert json.loads((out / "rollout.json").read_text())["summary"]["diverged"] == ["ok_syn_000", "ok_syn_001"]
+    # a stable step size does not warn
+    code, _, err = run_main(["--gesture", "ok", "--model", "test_decay", "--delta", "0.5", "--n", "1", "--checkpoints", decay_checkpoint,
+                             "--data", env / "states", "--out", tmp_path / "s"], capsys)
+    assert code == 0 and "warning" not in err
+
+
+def run_main(argv, capsys):
+    """Run the command in-process; returns (exit code, stdout, stderr)."""
+    try:
+        rollout_cmd.main([str(a) for a in argv])
+        code = 0
+    except SystemExit as exc:
+        code = exc.code
+    cap = capsys.readouterr()
+    return code, cap.out, cap.err
+
+
+def test_euler_with_delta_one_is_the_studys_map_through_the_files(env, tmp_path):
+    out = tmp_path / "out"
+    args = ["--gesture", "ok", "--solver", "euler", "--delta", "1", "--steps", "12", "--n", "4", "--sigma", "0.1", "--seed", "3",
+            "--checkpoints", env / "ckpt", "--data", env / "hand", "--out", out]
+    r = subprocess.run([sys.executable, "-m", "smashg_torch.rollout", *map(str, args)], cwd=tmp_path, capture_output=True, text=True,
+                       env=dict(os.environ, PYTHONPATH=str(ROOT)), timeout=120)
+    assert r.returncode == 0, r.stderr
+    ds = load_dataset(out / "trajectories")
+    z = np.stack([c.extra["states_std"] for c in ds.clips])
+    assert z.shape == (4, 13, 63)
+    model = load_model(env / "ckpt" / "ok" / "krr")
+    np.testing.assert_allclose(z, rollout(model, z[:, 0], steps=12, delta=1.0), atol=1e-10, rtol=0)
+    step = z[:, 0]
+    for t in range(12):
+        step = model.step(step)
+        np.testing.assert_allclose(z[:, t + 1], step, atol=1e-10, rtol=0)
+    # and the starts are the training clips' first frames plus the seeded noise, as synthesize makes them
+    starts = [c for c in load_dataset(env / "hand").clips if c.name in model.info["train_clips"]]
+    np.testing.assert_allclose(z, synthesize(model, starts, n=4, sigma=0.1, steps=12, seed=3).z, atol=1e-10, rtol=0)
+
+
+def test_rollout_output_round_trips_with_shapes_and_provenance(env, tmp_path, capsys):
+    out = tmp_path / "out"
+    code, stdout, err = run_main(["--gesture", "OK", "--solver", "rk4", "--delta", "0.5", "--steps", "10", "--n", "3",
+                                  "--checkpoints", env / "ckpt", "--data", env / "hand", "--out", out], capsys)
+    assert code == 0, err
+    assert "wrote 3 trajectories of 11 frames" in stdout
+    ds = load_dataset(out / "trajectories")
+    model = load_model(env / "ckpt" / "ok" / "krr")
+    hand = load_dataset(env / "hand")
+    assert ds.kind == "hand" and ds.labels == ["ok"] and len(ds.clips) == 3
+    for clip in ds.clips:
+        assert clip.keypoints.shape == (11, 21, 3) and clip.mask.all()
+        assert clip.extra["features"].shape == (11, 63) and clip.extra["states_std"].shape == (11, 63)
+        np.testing.assert_allclose(clip.extra["features"], model.standardizer.inverse(clip.extra["states_std"]), atol=1e-9)
+        # keypoints are the decoded features, the wrist held where it was in the start clip's first frame
+        start = next(c for c in hand.clips if c.name == clip.provenance["start_clip"])
+        np.testing.assert_allclose(clip.keypoints[:, 0], np.broadcast_to(start.keypoints[start.mask][0, 0], (11, 3)), atol=1e-12)
+        np.testing.assert_allclose(clip.keypoints, decode(clip.extra["features"], root=clip.keypoints[:, 0]), atol=1e-12)
+        p = clip.provenance
+        assert p["solver"] == "rk4" and p["delta"] == 0.5 and p["steps"] == 10 and p["model"] == "krr"
+        assert p["start_clip"] in model.info["train_clips"] and p["checkpoint"].endswith(os.path.join("ok", "krr"))
+    cfg = json.loads((out / "rollout.json").read_text())
+    assert cfg["solver"] == "rk4" and cfg["delta"] == 0.5 and cfg["steps"] == 10 and cfg["n"] == 3 and cfg["duration"] == 5.0
+    assert cfg["model_params"]["gamma"] == 0.01 and cfg["start_source"] == "train_clips" and cfg["dim"] == 63
+    assert cfg["command"].startswith("python -m smashg_torch.rollout --gesture OK")
+    assert (out / "rollout.png").stat().st_size > 1000
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporary folder left
+    # running again replaces the earlier output; a folder that is not one is refused
+    assert run_main(["--gesture", "ok", "--n", "2", "--steps", "3", "--checkpoints", env / "ckpt", "--data", env / "hand", "--out", out], capsys)[0] == 0
+    assert len(load_dataset(out / "trajectories").clips) == 2
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "notes.txt").write_text("keep")
+    code, _, err = run_main(["--gesture", "ok", "--checkpoints", env / "ckpt", "--data", env / "hand", "--out", tmp_path / "mine"], capsys)
+    assert code == 2 and "refusing to replace it" in err and (tmp_path / "mine" / "notes.txt").read_text() == "keep"
+
+
+def test_default_out_folder_and_dopri5(env, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    code, _, err = run_main(["--gesture", "ok", "--solver", "dopri5", "--delta", "0.25", "--steps", "4", "--n", "1",
+                             "--checkpoints", env / "ckpt", "--data", env / "hand"], capsys)
+    assert code == 0, err
+    out = tmp_path / "runs" / "rollout" / "ok_krr_dopri5_d0.25"
+    assert json.loads((out / "rollout.json").read_text())["rtol"] == 1e-7
+    assert len(load_dataset(out / "trajectories").clips) == 1
+
+
+def test_state_dataset_rollout_and_start_fallback(env, tmp_path, capsys):
+    out = tmp_path / "s"
+    code, _, err = run_main(["--gesture", "ok", "--solver", "midpoint", "--steps", "5", "--n", "2",
+                             "--checkpoints", env / "ckpt_state", "--data", env / "states", "--out", out], capsys)
+    assert code == 0, err
+    ds = load_dataset(out / "trajectories")
+    assert ds.kind == "state" and ds.dim == 4 and ds.clips[0].states.shape == (6, 4)
+    code, _, err = run_main(["--gesture", "ok", "--steps", "2", "--n", "2", "--checkpoints", env / "ckpt_other",
+                             "--data", env / "hand", "--out", tmp_path / "f"], capsys)
+    assert code == 0, err
+    cfg = json.loads((tmp_path / "f" / "rollout.json").read_text())
+    assert cfg["start_source"] == "dataset" and cfg["start_clips"] == ["ok_000", "ok_001"]
+
+
+BAD = [
+    (["--model", "nosuch"], "unknown model 'nosuch'; available: gp, krr, node, rff"),
+    (["--solver", "rk45"], "unknown solver 'rk45'; choose one of euler, midpoint, rk4, dopri5"),
+    (["--gesture", "wave"], "unknown gesture 'wave'; {hand} has: paper, scissors, thumbs_up, ok, call_me, lets_drink (or 'all')"),
+    (["--delta", "0"], "delta must be positive, got 0"),
+    (["--delta", "-0.5"], "delta must be positive, got -0.5"),
+    (["--delta", "fast"], "argument --delta: invalid float value: 'fast'"),
+    (["--steps", "0"], "steps must be >= 1, got 0"),
+    (["--n", "0"], "n must be >= 1, got 0"),
+    (["--sigma", "-1"], "sigma must be >= 0"),
+    (["--checkpoints", "{base}/nowhere"], "no trained 'krr' model for gesture 'ok' in {base}/nowhere/ok/krr; train it first: "
+     "python -m smashg_torch.train gesture=ok data.path={hand} checkpoint_dir={base}/nowhere"),
+    (["--checkpoints", "{base}/ckpt_6d"], "gives 66 hand features but the model has dimension 63"),
+    (["--checkpoints", "{base}/ckpt_state"], "was trained on 4-D state trajectories, but {hand} holds hand keypoints"),
+    (["--data", "{base}/states"], "was trained on hand features, but {base}/states holds 4-D state trajectories"),
+    (["--checkpoints", "{base}/ckpt_state", "--data", "{base}/states5"], "expects 4-D states, but {base}/states5 holds 5-D states"),
+    (["--checkpoints", "{base}/ckpt_state", "--data", "{base}/states_no_ok"], "{base}/states_no_ok has no clip of gesture 'ok'"),
+    (["--data", "{base}/missing"], "{base}/missing: dataset not found"),
+]
+
+
+@pytest.mark.parametrize("extra,message", BAD, ids=[m[:30] for _, m in BAD])
+def test_bad_input_is_one_clear_line_and_leaves_no_output(env, tmp_path, capsys, extra, message):
+    fill = {"base": str(env), "hand": str(env / "hand")}
+    argv = ["--gesture", "ok", "--checkpoints", env / "ckpt", "--data", env / "hand", "--out", tmp_path / "runs" / "out"]
+    argv += [a.format(**fill) for a in extra]
+    code, _, err = run_main(argv, capsys)
+    assert code == 2
+    assert message.format(**fill) in err and "Traceback" not in err
+    assert err.startswith("error: ") and err.strip().count("\n") == 0
+    assert not (tmp_path / "runs").exists()
+
+
+def test_bad_input_from_the_shell(env, tmp_path):
+    r = subprocess.run([sys.executable, "-m", "smashg_torch.rollout", "--gesture", "ok", "--model", "krr", "--checkpoints", "nowhere",
+                        "--data", str(env / "hand")], cwd=tmp_path, capture_output=True, text=True,
+                       env=dict(os.environ, PYTHONPATH=str(ROOT)), timeout=120)
+    assert r.returncode == 2 and r.stderr.strip().count("\n") == 0
+    assert "train it first: python -m smashg_torch.train gesture=ok" in r.stderr
+    assert list(tmp_path.iterdir()) == []
