@@ -1,0 +1,31 @@
+# Cross-validated evaluation of one model on every gesture (see smashg_torch/evaluate.py):
+# python -m smashg_torch.evaluate model=krr                 (leave-one-clip-out)
+# python -m smashg_torch.evaluate model=gp folds=3 k=10     (3 folds, 10-step horizon)
+# python -m smashg_torch.evaluate data.path=my_dataset data.generate=false out=runs/evaluate/mine
+defaults:
+  - data: builtin
+  - model: krr
+  - trainer: default
+  - _self_
+  - override hydra/job_logging: none     # nothing is written but the report in `out`
+
+folds: null             # null: one fold per clip (leave-one-clip-out); N: clip j of a gesture -> fold j mod N
+k: 5                    # horizon of the k-step error
+recognition: auto       # one_step | likelihood | auto (likelihood when the model offers one)
+out: runs/evaluate/${model.name}   # metrics.json, metrics.md, confusion.png, config.yaml
+progress: true          # a progress bar over the folds (on a terminal)
+seed: 0
+
+features:               # the feature transform for hand clips (ignored for state datasets)
+  rotation: euler       # euler | 6d
+  include_root: false
+
+trainer:
+  progress: false       # no Lightning bar per fitted model (the folds have their own)
+
+hydra:
+  output_subdir: null
+  run:
+    dir: .
+  job:
+    chdir: false

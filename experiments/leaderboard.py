@@ -1,0 +1,132 @@
+"""Leaderboard: the cross-validated evaluation of each model on the built-in data, one table.
+
+    python experiments/leaderboard.py                          (krr, rff, gp, node; 3 folds)
+    python experiments/leaderboard.py --models krr,gp --folds 9 trainer.max_epochs=100
+
+Runs ``smashg_torch.evaluate`` in-process for every model (the same configs, so any extra
+``key=value`` Hydra override applies to all), writes each report to ``OUT/<model>/`` and
+prints one markdown row per model, for the README; the table also goes to
+``OUT/leaderboard.md`` and ``OUT/leaderboard.json``. A model that is not available yet (no
+implementation or no ``configs/model/<name>.yaml``) is listed as skipped.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+import traceback
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from smashg_torch.errors import ConfigError, SmashgError  # noqa: E402
+from smashg_torch.evaluate import compose_config, run  # noqa: E402
+from smashg_torch.fileio import atomic_write  # noqa: E402
+
+DEFAULT_MODELS = "krr,rff,gp,node"
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(prog="python experiments/leaderboard.py", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--models", default=DEFAULT_MODELS, help=f"comma-separated model names (default: {DEFAULT_MODELS})")
+    p.add_argument("--folds", type=int, default=3, help="cross-validation folds (default: 3; 0 for leave-one-clip-out)")
+    p.add_argument("--k", type=int, default=5, help="horizon of the k-step error (default: 5)")
+    p.add_argument("--data", default="data/builtin", help="dataset folder; the built-in data is made there if absent")
+    p.add_argument("--out", default="runs/leaderboard", help="output folder (default: runs/leaderboard)")
+    p.add_argument("overrides", nargs="*", help="extra Hydra overrides for every model, e.g. trainer.max_epochs=50")
+    return p.parse_args(argv)
+
+
+def _model_available(name: str) -> str | None:
+    """None if the model can be used, else why not."""
+    from smashg_torch.dynamics import model_class
+    from smashg_torch.evaluate import CONFIG_DIR
+
+    try:
+        model_class(name)
+    except ConfigError as exc:
+        return str(exc)
+    if not (CONFIG_DIR / "model" / f"{name}.yaml").is_file():
+        return f"no configs/model/{name}.yaml"
+    return None
+
+
+def _f(v, fmt="{:.2f}"):
+    return "n/a" if v is None else fmt.format(v)
+
+
+def leaderboard_table(entries: list[dict]) -> str:
+    done = [e for e in entries if e["status"] == "ok"]
+    u = done[0]["units"] if done else "mm"
+    k = done[0]["k"] if done else 5
+    lines = [f"| model | one-step ({u}) | {k}-step ({u}) | rollout DTW ({u}) | final pose ({u}) | recognition | fit s/model |",
+             "|---|---:|---:|---:|---:|---:|---:|"]
+    for e in entries:
+        if e["status"] != "ok":
+            lines.append(f"| {e['model']} | {e['status']}: {e['reason']} | | | | | |")
+            continue
+        o = e["overall"]
+        lines.append(f"| {e['model']} | {_f(o.get('one_step'))} | {_f(o.get('k_step'))} | {_f(o.get('dtw'))} | "
+                     f"{_f(o.get('final'))} | {_f(e['accuracy'], '{:.0%}')} | {_f(e['fit_seconds_per_model'], '{:.2f}')} |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    models = [m.strip() for m in args.models.split(",") if m.strip()]
+    if not models:
+        print("error: --models is empty", file=sys.stderr)
+        return 2
+    if args.folds == 1 or args.folds < 0:
+        print(f"error: --folds must be 0 (leave-one-clip-out) or >= 2, got {args.folds}", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    folds = "null" if args.folds == 0 else str(args.folds)
+    entries = []
+    for name in models:
+        entry = {"model": name}
+        why = _model_available(name)
+        if why:
+            entries.append(entry | {"status": "skipped", "reason": why})
+            print(f"{name}: skipped ({why})", file=sys.stderr)
+            continue
+        t0 = time.perf_counter()
+        try:
+            cfg = compose_config([f"model={name}", f"folds={folds}", f"k={args.k}", f"data.path={args.data}",
+                                  f"out={out / name}", *args.overrides])
+            result = run(cfg, echo=False)
+        except SmashgError as exc:
+            entries.append(entry | {"status": "failed", "reason": str(exc)})
+            print(f"{name}: failed ({exc})", file=sys.stderr)
+            continue
+        except Exception as exc:  # one broken model must not lose the others' rows
+            traceback.print_exc()
+            entries.append(entry | {"status": "failed", "reason": f"{type(exc).__name__}: {exc}"})
+            continue
+        wall = time.perf_counter() - t0
+        entries.append(entry | {
+            "status": "ok", "units": result["units"], "k": result["k"], "folds": result["folds"],
+            "overall": result["overall"], "accuracy": result["recognition"]["accuracy"],
+            "recognition": result["recognition"]["method"],
+            "fit_seconds_per_model": result["timing"]["fit_seconds_per_model"], "wall_seconds": wall,
+        })
+        print(f"{name}: done in {wall:.1f} s -> {out / name}/metrics.md", file=sys.stderr)
+    table = leaderboard_table(entries)
+    ok = [e for e in entries if e["status"] == "ok"]
+    notes = ""
+    if ok:
+        base = ok[0]["overall"].get("one_step_static")
+        notes = (f"\n\n{ok[0]['folds']}-fold cross-validation per gesture on `{args.data}`; the no-motion one-step "
+                 f"baseline is {_f(base)} {ok[0]['units']}. Recognition: " +
+                 ", ".join(f"{e['model']} by {e['recognition'].replace('_', '-')}" for e in ok) + ". Wall: " +
+                 ", ".join(f"{e['model']} {e['wall_seconds']:.0f} s" for e in ok) + ".")
+    atomic_write(out / "leaderboard.md", lambda tmp: Path(tmp).write_text(table + notes + "\n"))
+    atomic_write(out / "leaderboard.json", lambda tmp: Path(tmp).write_text(json.dumps(entries, indent=1)))
+    print(table + notes)
+    return 1 if any(e["status"] == "failed" for e in entries) else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,375 @@
+"""Cross-validated evaluation of a dynamics model on every gesture (Hydra).
+
+    python -m smashg_torch.evaluate model=krr
+    python -m smashg_torch.evaluate model=gp folds=3 k=10 recognition=likelihood
+    python -m smashg_torch.evaluate data.path=my_dataset data.generate=false out=runs/evaluate/mine
+    python -m smashg_torch.evaluate --help     (Hydra's help: every option and its default)
+
+Leave-one-clip-out per gesture, fitted efficiently: fold j holds out clip j (by sorted clip
+name) of every gesture at once and fits one model per gesture on the remaining clips, with the
+standardiser fitted on that fold's training clips only. ``folds=N`` groups the clips into N
+folds (clip j of a gesture goes to fold j mod N), so that only N folds are fitted; by default
+there is one fold per clip (true leave-one-out). Either way every clip is held out exactly
+once. For each held-out clip: the one-step error, the k-step error (from every valid frame),
+the full rollout from its first frame (per-frame, DTW and final-pose errors), and the gesture
+recognised by the fold's models (lowest one-step error, or highest log-likelihood for models
+that offer one). Writes ``metrics.json``, ``metrics.md``, ``confusion.png`` and
+``config.yaml`` into ``out`` and prints the table.
+"""
+from __future__ import annotations
+
+import json
+import math
+import platform
+import sys
+import tempfile
+import time
+from collections import Counter
+from pathlib import Path
+
+import hydra
+import numpy as np
+from omegaconf import DictConfig, OmegaConf
+
+from . import __version__
+from .cli import fail, user_errors
+from .data.builtin import open_dataset
+from .data.dataset import Dataset
+from .errors import ConfigError, SmashgError
+from .fileio import atomic_write
+
+# torch, scikit-learn and the models are imported when first needed, so that a bad option
+# is reported at once
+
+CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
+RECOGNITION = ("auto", "one_step", "likelihood")
+#: the per-clip scalar metrics, in table order (``one_step_clean`` and ``noise_floor`` only
+#: for synthetic hand clips that carry their noise-free truth)
+METRICS = ("one_step", "one_step_static", "k_step", "rollout", "dtw", "final", "one_step_rmse_std",
+           "one_step_clean", "noise_floor")
+COLUMNS = {"one_step": "one-step", "one_step_static": "no-motion", "k_step": "{k}-step", "rollout": "rollout",
+           "dtw": "rollout DTW", "final": "final pose"}
+
+
+def assign_folds(dataset: Dataset, folds: int | None = None) -> tuple[list[int], int]:
+    """The fold of every clip, and the number of folds.
+
+    Clip j (by sorted name) of each gesture goes to fold ``j mod folds``; ``folds=None``
+    means one fold per clip of the largest gesture (leave-one-out). Every gesture needs at
+    least 2 clips, so that each fold keeps a training clip of every gesture.
+    """
+    by_label = {g: sorted((i for i, c in enumerate(dataset.clips) if c.label == g), key=lambda i: dataset.clips[i].name)
+                for g in dataset.labels}
+    for g, idx in by_label.items():
+        if len(idx) < 2:
+            raise SmashgError(f"gesture {g!r} has {len(idx)} clip{'s' if len(idx) != 1 else ''}; "
+                              "cross-validation needs at least 2 clips of every gesture")
+    most = max(len(idx) for idx in by_label.values())
+    if folds is None:
+        folds = most
+    if isinstance(folds, bool) or not isinstance(folds, (int, np.integer)) or not 2 <= folds <= most:
+        raise ConfigError(f"folds must be an integer from 2 to {most} (the most clips of any gesture; "
+                          f"null for leave-one-out), got {folds!r}")
+    fold_of = [-1] * len(dataset.clips)
+    for idx in by_label.values():
+        for j, i in enumerate(idx):
+            fold_of[i] = j % int(folds)
+    return fold_of, int(folds)
+
+
+def _check_options(model_name: str, params: dict | None, k, recognition: str) -> tuple[type, str]:
+    """Validate everything that can be checked before fitting; returns (class, method)."""
+    if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1:
+        raise ConfigError(f"k (the multi-step horizon) must be an integer >= 1, got {k!r}")
+    if recognition not in RECOGNITION:
+        raise ConfigError(f"unknown recognition {recognition!r}; choose one of {', '.join(RECOGNITION)}")
+    from .dynamics import model_class
+    from .evaluation import has_likelihood
+
+    cls = model_class(model_name)
+    try:
+        cls(**(params or {}))  # bad hyperparameters fail here, before any fold is fitted
+    except TypeError as exc:
+        raise ConfigError(f"model {model_name!r}: bad parameters ({exc})") from None
+    likely = has_likelihood(cls)
+    if recognition == "likelihood" and not likely:
+        raise ConfigError(f"model {model_name!r} has no log_likelihood; use recognition=one_step (or auto)")
+    return cls, ("likelihood" if likely else "one_step") if recognition == "auto" else recognition
+
+
+def _mean(values) -> float:
+    """Mean ignoring NaN (a clip too short for the horizon); a diverged clip (inf) makes it inf."""
+    arr = np.asarray(values, dtype=np.float64)
+    arr = arr[~np.isnan(arr)]
+    return float(arr.mean()) if len(arr) else float("nan")
+
+
+def _aggregate(rows: list[dict], k: int) -> dict:
+    out = {"clips": len(rows)}
+    for key in METRICS:
+        if rows and all(key in r for r in rows):
+            out[key] = _mean([r[key] for r in rows])
+    horizon = np.array([r["horizon"] for r in rows], dtype=np.float64).reshape(len(rows), k)
+    out["horizon"] = [_mean(horizon[:, h]) for h in range(k)]
+    out["diverged"] = sum(1 for r in rows if r["diverged"])
+    out["recognition_accuracy"] = float(np.mean([r["predicted"] == r["label"] for r in rows])) if rows else float("nan")
+    return out
+
+
+def _finite_or_none(obj):
+    """JSON has no NaN: non-finite floats become null."""
+    if isinstance(obj, dict):
+        return {k: _finite_or_none(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite_or_none(v) for v in obj]
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if math.isfinite(obj) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    return obj
+
+
+def cross_validate(
+    dataset: Dataset,
+    model_name: str = "krr",
+    params: dict | None = None,
+    spec=None,
+    trainer: dict | None = None,
+    folds: int | None = None,
+    k: int = 5,
+    recognition: str = "auto",
+    progress: bool = True,
+) -> dict:
+    """Cross-validate ``model_name`` on ``dataset`` (see the module docstring); returns the
+    JSON-able metrics (what ``metrics.json`` holds; non-finite values as None).
+
+    ``spec``: the feature transform for hand clips (default ``FeatureSpec()``; ignored for
+    state data). ``trainer`` settings go to every fit; without a ``log_dir``, training logs go to a
+    temporary folder removed at the end. ``progress``: a tqdm bar over the folds (shown only
+    on a terminal).
+    """
+    t_start = time.perf_counter()
+    fold_of, n_folds = assign_folds(dataset, folds)
+    _, method = _check_options(model_name, params, k, recognition)
+    k = int(k)
+
+    from tqdm.auto import tqdm
+
+    from .evaluation import clip_metrics, confusion_matrix, horizon_errors, recognise_by
+    from .features import FeatureSpec
+    from .training import fit_models
+
+    spec = (spec or FeatureSpec()) if dataset.kind == "hand" else None
+    labels = list(dataset.labels)
+    rows, assignments, fit_seconds = [], [], 0.0
+    user_log_dir = (trainer or {}).get("log_dir")
+    with tempfile.TemporaryDirectory(prefix="smashg-evaluate-") as tmp:
+        bar = tqdm(range(n_folds), desc=f"{model_name}: folds", unit="fold", disable=None if progress else True,
+                   file=sys.stderr, dynamic_ncols=True)
+        try:
+            for fold in bar:
+                test_idx = [i for i, f in enumerate(fold_of) if f == fold]
+                train_idx = [i for i, f in enumerate(fold_of) if f != fold]
+                settings = dict(trainer or {})
+                settings["log_dir"] = str(Path(user_log_dir or tmp) / f"fold{fold:02d}" / "{gesture}")
+                t0 = time.perf_counter()
+                models = fit_models(dataset, labels, model_name, params, spec, train_idx, trainer=settings)
+                fit_seconds += time.perf_counter() - t0
+                trained = sorted({name for m in models.values() for name in m.info["train_clips"]})
+                assignments.append({"fold": fold, "held_out": sorted(dataset.clips[i].name for i in test_idx), "train": trained})
+                for i in test_idx:
+                    clip = dataset.clips[i]
+                    model = models[clip.label]
+                    row = {"name": clip.name, "label": clip.label, "fold": fold}
+                    with np.errstate(all="ignore"):  # a diverging rollout is a result (inf), not a crash
+                        row.update(clip_metrics(model, clip))
+                        row["diverged"] = not all(np.isfinite(row[key]) for key in ("rollout", "dtw", "final"))
+                        for key in ("rollout", "dtw", "final"):  # NaN here only from a rollout that blew up
+                            row[key] = float(np.inf) if np.isnan(row[key]) else row[key]
+                        h = horizon_errors(model, clip, k)
+                        row["k_step"] = float(h[-1])
+                        row["horizon"] = [float(v) for v in h]
+                        pred, scores = recognise_by(models, clip, method)
+                    row["predicted"] = pred
+                    row["scores"] = {g: float(s) for g, s in scores.items()}
+                    rows.append(row)
+                done = [r["predicted"] == r["label"] for r in rows]
+                bar.set_postfix(accuracy=f"{np.mean(done):.0%}")
+        finally:
+            bar.close()
+    rows.sort(key=lambda r: (labels.index(r["label"]), r["name"]))
+    conf = confusion_matrix([(r["label"], r["predicted"]) for r in rows], labels)
+    n_models = n_folds * len(labels)
+    result = {
+        "version": __version__,
+        "dataset": str(dataset.root) if dataset.root else None,
+        "kind": dataset.kind,
+        "units": "mm" if spec is not None else "units",
+        "labels": labels,
+        "model": {"name": model_name, "params": dict(params or {})},
+        "folds": n_folds,
+        "leave_one_out": max(Counter((c.label, f) for c, f in zip(dataset.clips, fold_of)).values()) == 1,
+        "k": k,
+        "recognition": {
+            "method": method,
+            "accuracy": float(np.trace(conf) / conf.sum()),
+            "chance": 1.0 / len(labels),
+            "clips": int(conf.sum()),
+            "labels": labels,
+            "confusion": conf.tolist(),
+        },
+        "per_gesture": {g: _aggregate([r for r in rows if r["label"] == g], k) for g in labels},
+        "overall": _aggregate(rows, k),
+        "clips": rows,
+        "fold_assignments": assignments,
+        "timing": {
+            "fit_seconds": fit_seconds,
+            "models_fitted": n_models,
+            "fit_seconds_per_model": fit_seconds / n_models,
+            "wall_seconds": time.perf_counter() - t_start,
+        },
+        "machine": f"{platform.machine()}, Python {platform.python_version()}",
+    }
+    return _finite_or_none(result)
+
+
+def _fmt(v, pct=False) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "n/a"
+    return f"{100 * v:.0f}%" if pct else f"{v:.2f}"
+
+
+def metrics_table(result: dict) -> str:
+    """Markdown table: one row per gesture and one for all clips."""
+    u, k = result["units"], result["k"]
+    keys = [key for key in COLUMNS if key in result["overall"]]
+    head = "| gesture | clips | " + " | ".join(f"{COLUMNS[key].format(k=k)} ({u})" for key in keys) + " | recognised |"
+    lines = [head, "|---|---:|" + "---:|" * len(keys) + "---:|"]
+    rows = list(result["per_gesture"].items()) + [("**all**", result["overall"])]
+    for g, m in rows:
+        cells = " | ".join(_fmt(m.get(key)) for key in keys)
+        lines.append(f"| {g} | {m['clips']} | {cells} | {_fmt(m['recognition_accuracy'], pct=True)} |")
+    return "\n".join(lines)
+
+
+def summary_line(result: dict) -> str:
+    r, t = result["recognition"], result["timing"]
+    how = "highest log-likelihood" if r["method"] == "likelihood" else "lowest one-step error"
+    return (f"recognition ({how}): {_fmt(r['accuracy'], pct=True)} of {r['clips']} held-out clips "
+            f"(chance {_fmt(r['chance'], pct=True)}); {result['folds']} folds, {t['models_fitted']} models fitted "
+            f"in {t['fit_seconds']:.1f} s ({t['fit_seconds_per_model']:.2f} s each), wall {t['wall_seconds']:.1f} s"
+            + (f"; {result['overall']['diverged']} rollouts diverged (their means show as n/a)" if result["overall"]["diverged"] else ""))
+
+
+def confusion_markdown(result: dict) -> str:
+    r = result["recognition"]
+    lines = ["| true \\ recognised | " + " | ".join(r["labels"]) + " |", "|---|" + "---:|" * len(r["labels"])]
+    for g, row in zip(r["labels"], r["confusion"]):
+        lines.append(f"| {g} | " + " | ".join(str(v) for v in row) + " |")
+    return "\n".join(lines)
+
+
+def report_markdown(result: dict) -> str:
+    m = result["model"]
+    params = ", ".join(f"{k}={v}" for k, v in m["params"].items()) or "defaults"
+    scheme = "leave-one-clip-out" if result["leave_one_out"] else f"{result['folds']}-fold"
+    return f"""# Cross-validated evaluation: {m['name']}
+
+Dataset `{result['dataset']}` ({result['kind']}), model `{m['name']}` ({params}); {scheme} per
+gesture: fold j holds out clip j of every gesture and fits one model per gesture on the rest.
+Errors in {result['units']} ({'mean per-joint distance of wrist-centred keypoints' if result['units'] == 'mm' else 'Euclidean distance of raw states'}):
+*one-step* from each true frame to the next; *no-motion* predicting no change; *{result['k']}-step*
+{result['k']} steps of the model from every valid frame; *rollout DTW* and *final pose* from the
+clip's own first frame, as many steps as the clip has.
+
+{metrics_table(result)}
+
+{summary_line(result)}.
+
+{confusion_markdown(result)}
+
+![confusion matrix](confusion.png)
+"""
+
+
+def write_report(result: dict, out: str | Path, config_yaml: str | None = None) -> dict[str, Path]:
+    """Write metrics.json, metrics.md, confusion.png (and config.yaml) into ``out``, each atomically."""
+    from .analysis.recognition import plot_confusion
+
+    out = Path(out)
+    r = result["recognition"]
+    files = {"confusion": plot_confusion(r["confusion"], r["labels"], out / "confusion.png",
+                                         title=f"{result['model']['name']}, {r['method'].replace('_', '-')}")}
+    files["markdown"] = atomic_write(out / "metrics.md", lambda tmp: Path(tmp).write_text(report_markdown(result)))
+    if config_yaml is not None:
+        files["config"] = atomic_write(out / "config.yaml", lambda tmp: Path(tmp).write_text(config_yaml))
+    # metrics.json last: when it is there, the rest of the report is too
+    files["metrics"] = atomic_write(out / "metrics.json",
+                                    lambda tmp: Path(tmp).write_text(json.dumps(result, indent=1, allow_nan=False)))
+    return files
+
+
+def run(cfg: DictConfig, echo: bool = True) -> dict:
+    """Evaluate as ``cfg`` says, write the report to ``cfg.out``; returns the metrics."""
+    dataset = open_dataset(cfg.data.path, cfg.data.generate, cfg.data.n_clips, cfg.data.seed)
+    assign_folds(dataset, cfg.folds)  # cheap checks first: a bad folds value or too few clips
+    from .features import FeatureSpec
+
+    try:
+        spec = FeatureSpec(**cfg.features)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"features: {exc}") from None
+    params = OmegaConf.to_container(cfg.model.params, resolve=True) if cfg.model.get("params") is not None else {}
+    trainer = OmegaConf.to_container(cfg.trainer, resolve=True)
+    result = cross_validate(dataset, cfg.model.name, params, spec, trainer, cfg.folds, cfg.k, cfg.recognition,
+                            progress=cfg.get("progress", True))
+    files = write_report(result, cfg.out, OmegaConf.to_yaml(cfg, resolve=True))
+    if echo:
+        print(f"\n{metrics_table(result)}\n\n{summary_line(result)}\nwrote {files['metrics'].parent}/"
+              "metrics.json, metrics.md, confusion.png")
+    return result
+
+
+def compose_config(overrides: list[str]) -> DictConfig:
+    """The evaluate config with command-line style ``overrides`` (Hydra's compose API);
+    composition problems (an unknown model, a misspelt key) become one-line ConfigErrors."""
+    from hydra import compose, initialize_config_dir
+    from hydra.errors import HydraException, MissingConfigException
+    from omegaconf.errors import OmegaConfBaseException
+
+    try:
+        with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
+            return compose(config_name="evaluate", overrides=list(overrides))
+    except MissingConfigException as exc:
+        missing = str(getattr(exc, "missing_cfg_file", "") or "")
+        group, _, name = missing.partition("/")
+        if group in ("model", "data", "trainer", "experiment") and name:
+            options = sorted(p.stem for p in (CONFIG_DIR / group).glob("*.yaml"))
+            what = "model" if group == "model" else f"{group} config"
+            raise ConfigError(f"unknown {what} {name!r}; available: {', '.join(options)} (configs/{group}/)") from None
+        raise ConfigError(str(exc).strip().splitlines()[0]) from None
+    except (HydraException, OmegaConfBaseException) as exc:
+        lines = [ln.strip() for ln in str(exc).strip().splitlines() if ln.strip()]
+        raise ConfigError(" ".join(lines[:2]).replace(".. ", ". ") or type(exc).__name__) from None
+
+
+@hydra.main(version_base="1.3", config_path="../configs", config_name="evaluate")
+def _hydra_main(cfg: DictConfig) -> None:
+    user_errors(run)(cfg)
+
+
+def main(argv: list[str] | None = None) -> None:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    # Hydra reports a config it cannot compose (model=nonexistent) in many lines with exit 1;
+    # compose first, so that such input is one 'error:' line and exit 2 like every other.
+    if not any(a.startswith("-") for a in argv):
+        user_errors(compose_config)([a for a in argv if not a.lstrip("+~").startswith("hydra")])
+    _hydra_main()
+
+
+if __name__ == "__main__":
+    try:
+        main()
+    except KeyboardInterrupt:
+        fail("interrupted", 130)
+    sys.exit(0)
