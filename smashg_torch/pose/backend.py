@@ -48,7 +48,11 @@ class PoseBackend(Protocol):
 
 BACKEND_REGISTRY: dict[str, Callable[..., PoseBackend]] = {}
 #: backends shipped with the package: name -> module that registers it when imported
-BUILTIN_BACKENDS = {"mediapipe": "smashg_torch.pose.estimator", "mediapipe-lite": "smashg_torch.pose.estimator"}
+BUILTIN_BACKENDS = {
+    "mediapipe": "smashg_torch.pose.estimator",
+    "mediapipe-lite": "smashg_torch.pose.estimator",
+    "remote": "smashg_torch.pose.remote",
+}
 
 
 def register_backend(name: str) -> Callable[[Callable[..., PoseBackend]], Callable[..., PoseBackend]]:

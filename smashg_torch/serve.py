@@ -1,0 +1,484 @@
+"""A hand pose server: JPEG/PNG frames in, hand landmarks (JSON) out, over TCP.
+
+    python -m smashg_torch.serve --host 127.0.0.1 --port 3333 [--model full|lite] [--token T]
+                                 [--max-bytes N] [--workers N] [--device cpu|cuda]
+
+Clients: ``smashg_torch.pose.remote.RemoteHands`` (the ``remote`` pose backend), e.g.
+``python -m smashg_torch.extract clip.mp4 --out data/x --backend remote --server 127.0.0.1:3333``.
+
+Wire format (version 1), in short -- the full description is in :mod:`smashg_torch.pose.remote`:
+every message is a 16-byte header ``magic "SMHP" | version u8 | type u8 | flags u16 | id u32 |
+length u32`` (big-endian) and ``length`` payload bytes. Requests: ``1 AUTH`` (token),
+``2 ESTIMATE`` (one JPEG/PNG image; flag 1 TRACK, 2 RESET), ``3 HEALTH``. Answers carry the
+request's id: ``129 OK``, ``130 RESULT`` (JSON landmarks), ``131 HEALTH`` (JSON), ``255 ERROR``
+(JSON ``{"error", "code"}``; flag 1: the connection is closed after it). Nothing is pickled;
+frames are length-prefixed, so no payload byte can be mistaken for a delimiter.
+
+Behaviour:
+
+- one asyncio event loop reads and writes all connections; images are decoded and the
+  estimator runs in a pool of ``--workers`` threads, each with its own onnxruntime sessions
+  (onnxruntime and OpenCV release the GIL), so the loop stays responsive;
+- several clients at once (at most ``--max-clients``; more get ``busy``); each may pipeline up
+  to ``--max-in-flight`` requests, answered as they finish (match by id); TRACK frames of one
+  connection are processed in the order sent, with that connection's tracked hand;
+- limits: a message larger than ``--max-bytes`` is refused (``too_large``) before its payload
+  is read; an image's pixel count is read from its header and refused above ``--max-pixels``
+  before it is decoded; a message must arrive completely within ``--read-timeout`` seconds
+  of its first byte; a connection silent for ``--idle-timeout`` seconds is closed;
+- a bad client (garbage, a wrong magic or version, an oversize length, a wrong token) gets an
+  ERROR and is disconnected; one that sends half a message or disconnects mid-message is
+  dropped (its queued work is cancelled); an undecodable image gets an ERROR for that request
+  only; every other connection is served as before;
+- ``--token`` (or the environment variable ``SMASHG_POSE_TOKEN``): clients must send it in an
+  AUTH message first (compared in constant time); HEALTH is answered without it. The token is
+  not encryption: across untrusted networks, tunnel the port (ssh -L, a VPN or a TLS proxy).
+"""
+from __future__ import annotations
+
+import argparse
+import asyncio
+import hmac
+import json
+import logging
+import os
+import queue
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from .cli import fail, user_errors
+from .errors import ConfigError
+from .pose.crop import rect_from_landmarks
+from .pose.remote import (AUTH, DEFAULT_MAX_BYTES, DEFAULT_PORT, ERROR, ESTIMATE, FLAG_CLOSE, FLAG_RESET, FLAG_TRACK,
+                          HEADER_SIZE, HEALTH, HEALTH_REPLY, MAGIC, OK, RESULT, VERSION, hand_to_json, image_dimensions,
+                          pack, unpack_header)
+from .pose.result import HandRect
+
+log = logging.getLogger("smashg_torch.serve")
+DEFAULT_MAX_PIXELS = 4096 * 4096
+TOKEN_ENV = "SMASHG_POSE_TOKEN"
+
+
+class BadImage(ValueError):
+    """A frame that is not a decodable JPEG/PNG within the limits."""
+
+
+@dataclass
+class TrackState:
+    """The hand one connection tracks: the crop for its next TRACK frame."""
+
+    rect: HandRect | None = None
+
+
+@dataclass(eq=False)
+class _Connection:
+    reader: asyncio.StreamReader
+    writer: asyncio.StreamWriter
+    slots: asyncio.Semaphore
+    peer: str
+    write_lock: asyncio.Lock = field(default_factory=asyncio.Lock)
+    track_lock: asyncio.Lock = field(default_factory=asyncio.Lock)
+    track: TrackState = field(default_factory=TrackState)
+    tasks: set = field(default_factory=set)
+    authenticated: bool = False
+
+    async def send(self, msg_type: int, request_id: int, body: dict | bytes, flags: int = 0) -> None:
+        if self.writer.is_closing():
+            return
+        payload = body if isinstance(body, bytes) else json.dumps(body).encode("utf-8")
+        async with self.write_lock:
+            self.writer.write(pack(msg_type, request_id, payload, flags))
+            await self.writer.drain()
+
+    async def error(self, request_id: int, code: str, message: str, close: bool = False) -> None:
+        try:
+            await self.send(ERROR, request_id, {"error": message, "code": code}, FLAG_CLOSE if close else 0)
+        except (ConnectionError, OSError):
+            pass
+
+
+class PoseServer:
+    """The server (see the module docstring). ``await start()``, then ``await serve_forever()``
+    or ``await close()``; :class:`ServerThread` runs one in a background thread."""
+
+    def __init__(self, host: str = "127.0.0.1", port: int = DEFAULT_PORT, *, model: str = "full", token: str | None = None,
+                 max_bytes: int = DEFAULT_MAX_BYTES, max_pixels: int = DEFAULT_MAX_PIXELS, workers: int = 2,
+                 threads: int | None = None, device: str = "cpu", read_timeout: float = 10.0, idle_timeout: float = 300.0,
+                 max_in_flight: int = 16, max_clients: int = 64):
+        for name, value in (("max-bytes", max_bytes), ("max-pixels", max_pixels), ("workers", workers),
+                            ("max-in-flight", max_in_flight), ("max-clients", max_clients)):
+            if not isinstance(value, int) or value < 1:
+                raise ConfigError(f"--{name} must be a positive integer, got {value!r}")
+        for name, value in (("read-timeout", read_timeout), ("idle-timeout", idle_timeout)):
+            if not value > 0:
+                raise ConfigError(f"--{name} must be positive, got {value!r}")
+        if model not in ("full", "lite"):
+            raise ConfigError(f"--model must be full or lite, got {model!r}")
+        if token is not None and not token:
+            raise ConfigError("--token must not be empty")
+        if not 0 <= port < 65536:
+            raise ConfigError(f"--port must be in 0..65535, got {port}")
+        self.host, self.port = host, port
+        self.model, self.device = model, device
+        self.token = token.encode("utf-8") if token is not None else None
+        self.max_bytes, self.max_pixels = max_bytes, max_pixels
+        self.workers = workers
+        self.threads = threads if threads is not None else max(1, (os.cpu_count() or 1) // workers)
+        self.read_timeout, self.idle_timeout = read_timeout, idle_timeout
+        self.max_in_flight, self.max_clients = max_in_flight, max_clients
+        self.address: tuple[str, int] | None = None
+        self.stats = {"served": 0, "errors": 0, "connections": 0, "peak_in_flight": 0}
+        self._connections: set[_Connection] = set()
+        self._server: asyncio.base_events.Server | None = None
+        self._pool = None
+        self._estimators: queue.Queue = queue.Queue()
+        self._started = time.monotonic()
+        self._in_flight = 0
+
+    # --- life cycle ----------------------------------------------------------------------------
+    def load_models(self) -> None:
+        """Build one estimator per worker (raises PoseModelError/ConfigError on a bad setup)."""
+        from .extract import providers_for
+        from .pose.estimator import MediaPipeHands
+
+        providers = providers_for(self.device)
+        while self._estimators.qsize() < self.workers:
+            self._estimators.put(MediaPipeHands(self.model, tracking=False, providers=providers, num_threads=self.threads))
+
+    async def start(self) -> tuple[str, int]:
+        from concurrent.futures import ThreadPoolExecutor
+
+        loop = asyncio.get_running_loop()
+        if self._estimators.qsize() < self.workers:
+            await loop.run_in_executor(None, self.load_models)
+        self._pool = ThreadPoolExecutor(max_workers=self.workers, thread_name_prefix="pose-worker")
+        try:
+            self._server = await asyncio.start_server(self._handle, self.host, self.port)
+        except OSError as exc:
+            self._pool.shutdown(wait=False)
+            raise ConfigError(f"cannot listen on {self.host}:{self.port}: {exc.strerror or exc}") from None
+        self.address = self._server.sockets[0].getsockname()[:2]
+        self._started = time.monotonic()
+        return self.address
+
+    async def serve_forever(self) -> None:
+        await self._server.serve_forever()
+
+    async def close(self) -> None:
+        if self._server is not None:
+            self._server.close()
+        for conn in list(self._connections):
+            for task in list(conn.tasks):
+                task.cancel()
+            conn.writer.close()
+        if self._server is not None:
+            try:
+                await asyncio.wait_for(self._server.wait_closed(), 5)
+            except asyncio.TimeoutError:
+                pass
+        if self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+
+    def health(self) -> dict:
+        return {
+            "status": "ok", "version": VERSION, "model": self.model, "device": self.device, "workers": self.workers,
+            "clients": len(self._connections), "in_flight": self._in_flight, "served": self.stats["served"],
+            "errors": self.stats["errors"], "connections": self.stats["connections"], "peak_in_flight": self.stats["peak_in_flight"],
+            "uptime_s": round(time.monotonic() - self._started, 3), "max_bytes": self.max_bytes, "auth": self.token is not None,
+        }
+
+    # --- connections ------------------------------------------------------------------------------
+    async def _handle(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        peer = writer.get_extra_info("peername")
+        peer = f"{peer[0]}:{peer[1]}" if isinstance(peer, tuple) else str(peer)
+        conn = _Connection(reader, writer, asyncio.Semaphore(self.max_in_flight), peer, authenticated=self.token is None)
+        self.stats["connections"] += 1
+        if len(self._connections) >= self.max_clients:
+            log.warning("%s: refused (already %d clients)", peer, len(self._connections))
+            await conn.error(0, "busy", f"too many clients (limit {self.max_clients})", close=True)
+            await self._close_writer(writer)
+            return
+        self._connections.add(conn)
+        log.info("%s: connected", peer)
+        try:
+            await self._serve(conn)
+        except (ConnectionError, OSError) as exc:
+            log.info("%s: connection lost (%s)", peer, exc)
+        except Exception:  # a bug here must not take the server down
+            log.exception("%s: internal error", peer)
+            await conn.error(0, "internal", "internal server error", close=True)
+        finally:
+            self._connections.discard(conn)
+            for task in list(conn.tasks):
+                task.cancel()
+            await self._close_writer(writer)
+            log.info("%s: closed", peer)
+
+    @staticmethod
+    async def _close_writer(writer: asyncio.StreamWriter) -> None:
+        writer.close()
+        try:
+            await asyncio.wait_for(writer.wait_closed(), 2)
+        except (ConnectionError, OSError, asyncio.TimeoutError):
+            pass
+
+    async def _protocol_error(self, conn: _Connection, request_id: int, code: str, message: str) -> None:
+        self.stats["errors"] += 1
+        log.warning("%s: %s (%s); disconnecting", conn.peer, message, code)
+        await conn.error(request_id, code, message, close=True)
+
+    async def _serve(self, conn: _Connection) -> None:
+        reader = conn.reader
+        while True:
+            await conn.slots.acquire()  # at most max_in_flight requests read ahead of their answers
+            released = False
+            try:
+                try:
+                    first = await asyncio.wait_for(reader.readexactly(1), self.idle_timeout)
+                except asyncio.TimeoutError:
+                    await self._protocol_error(conn, 0, "timeout", f"idle for {self.idle_timeout:g} s")
+                    return
+                except asyncio.IncompleteReadError:
+                    return  # the client closed the connection between messages
+                try:
+                    header = first + await asyncio.wait_for(reader.readexactly(HEADER_SIZE - 1), self.read_timeout)
+                    magic, version, msg_type, flags, request_id, length = unpack_header(header)
+                    if magic != MAGIC:
+                        await self._protocol_error(conn, 0, "bad_magic", "not a smashg pose message (bad magic)")
+                        return
+                    if version != VERSION:
+                        await self._protocol_error(conn, request_id, "bad_version",
+                                                   f"protocol version {version} not supported (server speaks {VERSION})")
+                        return
+                    if length > self.max_bytes:
+                        await self._protocol_error(conn, request_id, "too_large",
+                                                   f"message of {length} bytes exceeds the limit of {self.max_bytes}")
+                        return
+                    payload = await asyncio.wait_for(reader.readexactly(length), self.read_timeout) if length else b""
+                except asyncio.TimeoutError:
+                    await self._protocol_error(conn, 0, "timeout", f"message not completed within {self.read_timeout:g} s")
+                    return
+                except asyncio.IncompleteReadError as exc:
+                    self.stats["errors"] += 1
+                    log.warning("%s: disconnected mid-message (%d bytes of it read); dropped", conn.peer, len(exc.partial) + 1)
+                    return
+
+                if msg_type == HEALTH:
+                    await conn.send(HEALTH_REPLY, request_id, self.health())
+                elif msg_type == AUTH:
+                    if self.token is None or hmac.compare_digest(payload, self.token):
+                        conn.authenticated = True
+                        await conn.send(OK, request_id, {"ok": True})
+                    else:
+                        await self._protocol_error(conn, request_id, "unauthorized", "wrong token")
+                        return
+                elif not conn.authenticated:
+                    await self._protocol_error(conn, request_id, "unauthorized", "this server needs a token: send AUTH first")
+                    return
+                elif msg_type == ESTIMATE:
+                    task = asyncio.create_task(self._estimate(conn, request_id, flags, payload))
+                    conn.tasks.add(task)
+                    task.add_done_callback(conn.tasks.discard)
+                    released = True  # the task releases the slot
+                else:
+                    self.stats["errors"] += 1
+                    await conn.error(request_id, "bad_request", f"unknown message type {msg_type}")
+            finally:
+                if not released:
+                    conn.slots.release()
+
+    async def _estimate(self, conn: _Connection, request_id: int, flags: int, payload: bytes) -> None:
+        loop = asyncio.get_running_loop()
+        self._in_flight += 1
+        self.stats["peak_in_flight"] = max(self.stats["peak_in_flight"], self._in_flight)
+        try:
+            if flags & (FLAG_TRACK | FLAG_RESET):
+                async with conn.track_lock:  # FIFO: TRACK frames run in the order they arrived
+                    if flags & FLAG_RESET:
+                        conn.track.rect = None
+                    state = conn.track if flags & FLAG_TRACK else None
+                    body = await loop.run_in_executor(self._pool, self._work, payload, state)
+            else:
+                body = await loop.run_in_executor(self._pool, self._work, payload, None)
+            self.stats["served"] += 1
+            await conn.send(RESULT, request_id, body)
+        except BadImage as exc:
+            self.stats["errors"] += 1
+            await conn.error(request_id, "bad_image", str(exc))
+        except asyncio.CancelledError:
+            raise
+        except (ConnectionError, OSError):
+            pass  # the client is gone
+        except Exception as exc:
+            self.stats["errors"] += 1
+            log.exception("%s: request %d failed", conn.peer, request_id)
+            await conn.error(request_id, "internal", f"internal server error: {type(exc).__name__}")
+        finally:
+            self._in_flight -= 1
+            conn.slots.release()
+
+    # --- in the worker threads ------------------------------------------------------------------------
+    def decode(self, payload: bytes) -> np.ndarray:
+        try:
+            fmt, width, height = image_dimensions(payload)
+        except ValueError as exc:
+            raise BadImage(str(exc)) from None
+        if width < 1 or height < 1 or width * height > self.max_pixels:
+            raise BadImage(f"{fmt} image of {width}x{height} pixels is outside the limit (1 .. {self.max_pixels} pixels)")
+        image = cv2.imdecode(np.frombuffer(payload, np.uint8), cv2.IMREAD_COLOR)
+        if image is None:
+            raise BadImage(f"cannot decode the {fmt} image")
+        return image
+
+    def _work(self, payload: bytes, state: TrackState | None) -> bytes:
+        t0 = time.perf_counter()
+        image = self.decode(payload)
+        estimator = self._estimators.get()
+        try:
+            hand = None
+            if state is not None and state.rect is not None:
+                rgb = cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+                tracked = estimator.landmarks_in_rect(rgb, state.rect, tracked=True)
+                if tracked.presence >= estimator.min_presence:
+                    hand = tracked
+            if hand is None:
+                hand = estimator.estimate(image)
+            if state is not None:
+                state.rect = rect_from_landmarks(hand.image_landmarks) if hand is not None else None
+        finally:
+            self._estimators.put(estimator)
+        ms = (time.perf_counter() - t0) * 1000
+        return json.dumps({"hand": hand_to_json(hand), "ms": round(ms, 3)}).encode("utf-8")
+
+
+class ServerThread:
+    """A :class:`PoseServer` on its own event loop in a background thread (tests, benchmarks)::
+
+        with ServerThread(port=0, workers=2) as srv:
+            hands = RemoteHands(srv.server)
+    """
+
+    def __init__(self, **kwargs):
+        kwargs.setdefault("port", 0)
+        self.pose_server = PoseServer(**kwargs)
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._stop: asyncio.Event | None = None
+        self._ready = threading.Event()
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="pose-server", daemon=True)
+
+    @property
+    def address(self) -> tuple[str, int]:
+        return self.pose_server.address
+
+    @property
+    def server(self) -> str:
+        host, port = self.address
+        return f"{host}:{port}"
+
+    def _run(self) -> None:
+        async def main():
+            self._loop = asyncio.get_running_loop()
+            self._stop = asyncio.Event()
+            try:
+                await self.pose_server.start()
+            except BaseException as exc:
+                self._error = exc
+                self._ready.set()
+                return
+            self._ready.set()
+            try:
+                await self._stop.wait()
+            finally:
+                await self.pose_server.close()
+
+        asyncio.run(main())
+
+    def start(self, timeout: float = 60.0) -> "ServerThread":
+        self._thread.start()
+        if not self._ready.wait(timeout):
+            raise RuntimeError("the pose server did not start in time")
+        if self._error is not None:
+            raise self._error
+        return self
+
+    def stop(self, timeout: float = 10.0) -> None:
+        if self._loop is not None and self._stop is not None and self._thread.is_alive():
+            self._loop.call_soon_threadsafe(self._stop.set)
+        self._thread.join(timeout)
+
+    def __enter__(self) -> "ServerThread":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+
+# --- command line ---------------------------------------------------------------------------------
+class Parser(argparse.ArgumentParser):
+    def error(self, message):
+        fail(f"{message} (see --help)")
+
+
+def parse_args(argv=None):
+    p = Parser(prog="python -m smashg_torch.serve", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default: 127.0.0.1, this machine only)")
+    p.add_argument("--port", type=int, default=DEFAULT_PORT, help=f"TCP port, 0 for any free one (default: {DEFAULT_PORT})")
+    p.add_argument("--model", default="full", choices=("full", "lite"), help="landmark network (default: full)")
+    p.add_argument("--token", default=None, help=f"shared token clients must send (default: ${TOKEN_ENV} if set, else none)")
+    p.add_argument("--max-bytes", type=int, default=DEFAULT_MAX_BYTES, help="largest message accepted, bytes (default: %(default)s)")
+    p.add_argument("--max-pixels", type=int, default=DEFAULT_MAX_PIXELS, help="largest image accepted, pixels (default: %(default)s)")
+    p.add_argument("--workers", type=int, default=2, help="estimator threads (default: 2)")
+    p.add_argument("--threads", type=int, default=None, help="onnxruntime threads per worker (default: cores / workers)")
+    p.add_argument("--device", default="cpu", choices=("cpu", "cuda"), help="onnxruntime device (default: cpu)")
+    p.add_argument("--read-timeout", type=float, default=10.0, help="seconds to receive a whole message (default: 10)")
+    p.add_argument("--idle-timeout", type=float, default=300.0, help="seconds a silent connection is kept (default: 300)")
+    p.add_argument("--max-in-flight", type=int, default=16, help="requests per connection read ahead of their answers (default: 16)")
+    p.add_argument("--max-clients", type=int, default=64, help="simultaneous connections (default: 64)")
+    p.add_argument("--quiet", action="store_true", help="log warnings only")
+    return p.parse_args(argv)
+
+
+@user_errors
+def run(args) -> None:
+    logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO, format="%(asctime)s %(levelname)s %(message)s",
+                        stream=sys.stderr)
+    token = args.token if args.token is not None else os.environ.get(TOKEN_ENV) or None
+    server = PoseServer(args.host, args.port, model=args.model, token=token, max_bytes=args.max_bytes, max_pixels=args.max_pixels,
+                        workers=args.workers, threads=args.threads, device=args.device, read_timeout=args.read_timeout,
+                        idle_timeout=args.idle_timeout, max_in_flight=args.max_in_flight, max_clients=args.max_clients)
+    server.load_models()
+    if token is None and args.host not in ("127.0.0.1", "localhost", "::1"):
+        log.warning("listening on %s without --token: anyone who can reach the port can use it", args.host)
+
+    async def main():
+        host, port = await server.start()
+        print(f"listening on {host}:{port} (model {args.model}, {args.workers} workers, {args.device})", flush=True)
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                loop.add_signal_handler(sig, stop.set)
+            except (NotImplementedError, RuntimeError):
+                pass
+        try:
+            await stop.wait()
+        finally:
+            await server.close()
+            log.info("stopped")
+
+    asyncio.run(main())
+
+
+def main(argv=None):
+    run(parse_args(argv))
+
+
+if __name__ == "__main__":
+    main()

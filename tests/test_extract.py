@@ -1,0 +1,249 @@
+"""Video/images -> dataset (smashg_torch.extract) and the one-euro filter, on videos made here
+from the real photo tests/fixtures/handSrc.jpg moved about."""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from smashg_torch.data import load_dataset
+from smashg_torch.extract import main, moving_photo_frames, moving_photo_transforms, write_video
+from smashg_torch.pose.filters import OneEuroFilter, filter_segments, jitter, runs
+
+ROOT = Path(__file__).resolve().parents[1]
+PHOTO = ROOT / "tests" / "fixtures" / "handSrc.jpg"
+REFERENCE = ROOT / "tests" / "fixtures" / "handSrc_mediapipe.json"
+N_FRAMES = 48
+SHORT_GAP = (10, 12)  # black frames 10, 11: interpolated with --max-gap 3
+LONG_GAP = (25, 32)  # black frames 25..31: longer than --max-gap 3
+
+
+@pytest.fixture(scope="module")
+def videos(tmp_path_factory):
+    root = tmp_path_factory.mktemp("videos")
+    photo = cv2.imread(str(PHOTO))
+    frames = moving_photo_frames(photo, N_FRAMES)
+    gaps = [f.copy() for f in frames]
+    for a, b in (SHORT_GAP, LONG_GAP):
+        for k in range(a, b):
+            gaps[k][:] = 0
+    paths = {
+        "moving": write_video(root / "moving.mp4", frames),
+        "flipped": write_video(root / "flipped.mp4", [cv2.flip(f, 1) for f in frames]),
+        "gaps": write_video(root / "gaps.mp4", gaps),
+        "black": write_video(root / "black.mp4", [np.zeros_like(frames[0])] * 6),
+    }
+    cap = cv2.VideoCapture(str(paths["moving"]))
+    assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == N_FRAMES
+    cap.release()
+    return paths
+
+
+def extract(*args):
+    main([str(a) for a in args])
+
+
+@pytest.fixture(scope="module")
+def moving_clip(videos, tmp_path_factory):
+    out = tmp_path_factory.mktemp("out") / "moving"
+    extract(videos["moving"], "--out", out, "--label", "ok")
+    ds = load_dataset(out)
+    assert len(ds.clips) == 1
+    return ds.clips[0]
+
+
+def test_video_becomes_a_loadable_clip(moving_clip):
+    c = moving_clip
+    assert c.label == "ok" and c.fps == pytest.approx(30.0)
+    assert c.keypoints.shape[1:] == (21, 3)
+    p = c.provenance
+    assert p["source_sampled_frames"] == N_FRAMES
+    assert p["source_detected_frames"] >= 0.95 * N_FRAMES, p["source_detected_frames"]
+    assert c.mask.mean() >= 0.95 and len(c) >= 0.95 * N_FRAMES
+    for key, shape in [("image_keypoints", (len(c), 21, 3)), ("presence", (len(c),)), ("handedness_score", (len(c),)),
+                       ("interpolated", (len(c),)), ("frame_index", (len(c),))]:
+        assert c.extra[key].shape == shape, key
+    v = c.mask
+    assert (c.extra["presence"][v & ~c.extra["interpolated"]] > 0.5).all()
+    # world landmarks in metres: wrist to middle-finger base about 9 cm in every frame
+    length = np.linalg.norm(c.keypoints[v, 9] - c.keypoints[v, 0], axis=1)
+    assert ((length > 0.06) & (length < 0.12)).all(), length
+    # image landmarks in pixels: where MediaPipe put them on the photo, moved as the photo was moved
+    # (the wrist and thumb base sit at the photo's edge where the arm is cut off: left out)
+    ref = np.array(json.loads(REFERENCE.read_text())["full"]["image_landmarks_px"])[:, :2]
+    maps = moving_photo_transforms(N_FRAMES, (640, 480))
+    expected = np.stack([ref @ m[:, :2].T + m[:, 2] for m in maps])[c.extra["frame_index"]]
+    err = np.linalg.norm(c.extra["image_keypoints"][:, 2:, :2] - expected[:, 2:], axis=-1)[v]
+    assert err.mean() < 6.0 and np.median(err.mean(axis=1)) < 5.0, (err.mean(), err.max())
+    # the photo's hand is a left hand (MediaPipe's "Right" on an unmirrored image): kept as is
+    assert p["original_handedness"] == "left" and not p["mirrored"] and c.handedness == "left"
+    assert p["backend"] == "mediapipe" and p["tracking"] and p["image_size"] == [640, 480]
+
+
+def test_every_and_gesture_folder_layout(videos, tmp_path):
+    src = tmp_path / "videos"
+    for label in ("ok", "paper"):
+        (src / label).mkdir(parents=True)
+        os.link(videos["moving"], src / label / "a.mp4")
+    out = tmp_path / "ds"
+    extract(src, "--out", out, "--every", "4", "--backend", "mediapipe-lite")
+    ds = load_dataset(out)
+    assert ds.labels == ["ok", "paper"] and [c.label for c in ds.clips] == ["ok", "paper"]
+    for c in ds.clips:
+        assert c.fps == pytest.approx(7.5) and c.provenance["every"] == 4
+        assert c.extra["frame_index"].tolist()[:3] == [0, 4, 8] and len(c) == N_FRAMES // 4
+
+
+def test_images_folder_and_single_image(tmp_path):
+    photo = cv2.imread(str(PHOTO))
+    frames = moving_photo_frames(photo, 5)
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    for i, f in enumerate(frames):
+        cv2.imwrite(str(folder / f"f{i + 1}.png"), f)  # f1 .. f5 (natural order, f10 would sort last)
+    extract(folder, "--out", tmp_path / "a", "--label", "ok", "--fps", "10", "--backend", "mediapipe-lite")
+    (c,) = load_dataset(tmp_path / "a").clips
+    assert len(c) == 5 and c.fps == 10 and c.mask.all()
+    extract(PHOTO, "--out", tmp_path / "b", "--label", "paper", "--backend", "mediapipe-lite")
+    (c,) = load_dataset(tmp_path / "b").clips
+    assert len(c) == 1 and c.label == "paper" and c.mask.all()
+
+
+def test_short_gaps_interpolated_long_gaps_split_or_masked(videos, tmp_path):
+    extract(videos["gaps"], "--out", tmp_path / "split", "--label", "ok", "--max-gap", "3", "--backend", "mediapipe-lite")
+    parts = load_dataset(tmp_path / "split").clips
+    assert [c.name for c in parts] == ["gaps_part1", "gaps_part2"]
+    first, second = parts
+    assert first.extra["frame_index"][0] == 0 and first.extra["frame_index"][-1] == LONG_GAP[0] - 1
+    assert second.extra["frame_index"][0] == LONG_GAP[1]
+    interp = first.extra["interpolated"]
+    assert np.flatnonzero(interp).tolist() == list(range(*SHORT_GAP)) == first.provenance["interpolated_frames"]
+    assert first.mask.all() and second.mask.all()
+    assert first.provenance["long_gaps"] == [[LONG_GAP[0], LONG_GAP[1] - 1]]
+    # interpolated frames lie on the line between their neighbours
+    a, b = SHORT_GAP[0] - 1, SHORT_GAP[1]
+    k = first.keypoints
+    assert np.allclose(k[a + 1], k[a] + (k[b] - k[a]) / 3) and np.allclose(k[a + 2], k[a] + 2 * (k[b] - k[a]) / 3)
+    assert (first.extra["presence"][interp] == 0).all() and np.isnan(first.extra["handedness_score"][interp]).all()
+
+    extract(videos["gaps"], "--out", tmp_path / "mask", "--label", "ok", "--long-gaps", "mask", "--backend", "mediapipe-lite")
+    (c,) = load_dataset(tmp_path / "mask").clips
+    assert len(c) == N_FRAMES
+    assert np.flatnonzero(~c.mask).tolist() == list(range(*LONG_GAP))
+    assert np.isnan(c.keypoints[~c.mask]).all() and np.isfinite(c.keypoints[c.mask]).all()
+
+
+def test_right_hand_is_mirrored_into_the_left_convention(videos, moving_clip, tmp_path):
+    extract(videos["flipped"], "--out", tmp_path / "f", "--label", "ok")
+    (c,) = load_dataset(tmp_path / "f").clips
+    p = c.provenance
+    assert p["original_handedness"] == "right" and p["mirrored"] and c.handedness == "left"
+    assert p["handedness_score_mean"] < 0.5 < moving_clip.provenance["handedness_score_mean"]
+    # mirrored back, the flipped video's hand is the original one
+    m = moving_clip
+    both = c.mask & m.mask
+    assert both.sum() >= 0.9 * N_FRAMES
+    dist = np.linalg.norm(c.keypoints[both] - m.keypoints[both], axis=-1)
+    assert dist.mean() < 0.01, dist.mean()
+    px = np.linalg.norm(c.extra["image_keypoints"][both, :, :2] - m.extra["image_keypoints"][both, :, :2], axis=-1)
+    assert np.median(px) < 8.0, np.median(px)  # unmirrored it would be hundreds of pixels
+    # --no-mirror keeps it a right hand
+    extract(videos["flipped"], "--out", tmp_path / "n", "--label", "ok", "--no-mirror", "--every", "8", "--backend", "mediapipe-lite",
+            "--handedness", "right")
+    (c,) = load_dataset(tmp_path / "n").clips
+    assert c.handedness == "right" and not c.provenance["mirrored"]
+
+
+def test_one_euro_filter_reduces_jitter_and_passes_a_constant():
+    rng = np.random.default_rng(0)
+    t = np.arange(300) / 30.0
+    truth = np.stack([0.05 * np.sin(2 * np.pi * 0.5 * t), 0.02 * np.cos(2 * np.pi * 0.3 * t)], axis=1)
+    noisy = truth + rng.normal(0, 0.003, truth.shape)
+    smooth = OneEuroFilter().filter_sequence(noisy, t)  # defaults: for metres
+    # moving (up to 16 cm/s): jitter more than halved, and closer to the truth despite the lag
+    assert jitter(smooth) < 0.5 * jitter(noisy), (jitter(smooth), jitter(noisy))
+    assert np.sqrt(np.mean((smooth - truth) ** 2)) < 0.95 * np.sqrt(np.mean((noisy - truth) ** 2))
+    # at rest the cut-off stays low: the jitter is cut about five-fold
+    still = 0.1 + rng.normal(0, 0.003, (300, 21, 3))
+    assert jitter(OneEuroFilter().filter_sequence(still, t)) < 0.3 * jitter(still)
+    const = np.full((50, 21, 3), 0.123)
+    assert np.array_equal(OneEuroFilter(freq=30).filter_sequence(const), const)
+    # a step is followed: after half a second the filter is within 5 % of the new value
+    step = np.r_[np.zeros(15), np.ones(30)]
+    out = OneEuroFilter(freq=30).filter_sequence(step)
+    assert out[14] == 0 and 0 < out[15] < 1 and abs(out[-1] - 1) < 0.05
+    # segments restart after an invalid frame; invalid frames come back unchanged
+    valid = np.ones(len(noisy), bool)
+    valid[100:105] = False
+    seg = filter_segments(noisy, valid, t)
+    assert np.array_equal(seg[100:105], noisy[100:105]) and np.array_equal(seg[105], noisy[105])
+    assert runs(valid) == [(0, 100), (105, 300)]
+    with pytest.raises(ValueError):
+        OneEuroFilter(min_cutoff=0)
+    with pytest.raises(ValueError):
+        OneEuroFilter()(np.zeros(3))  # neither a time stamp nor a frequency
+
+
+def test_extract_with_filter_is_smoother(videos, tmp_path):
+    extract(videos["moving"], "--out", tmp_path / "raw", "--label", "ok", "--backend", "mediapipe-lite")
+    extract(videos["moving"], "--out", tmp_path / "smooth", "--label", "ok", "--backend", "mediapipe-lite", "--filter", "one-euro")
+    (raw,) = load_dataset(tmp_path / "raw").clips
+    (smooth,) = load_dataset(tmp_path / "smooth").clips
+    assert smooth.provenance["filter"]["name"] == "one-euro" and raw.provenance["filter"] == {"name": "none"}
+    assert jitter(smooth.keypoints, smooth.mask) < 0.8 * jitter(raw.keypoints, raw.mask)
+    assert jitter(smooth.extra["image_keypoints"], smooth.mask) < jitter(raw.extra["image_keypoints"], raw.mask)
+    assert np.abs(smooth.keypoints[0] - raw.keypoints[0]).max() == 0  # the first frame passes as is
+
+
+# --- bad input: one line, exit 2, nothing written ---------------------------------------------------------
+def _bad(tmp_path, videos):
+    text = tmp_path / "notes.mp4"
+    text.write_text("not a video")
+    return [
+        ([tmp_path / "missing.mp4"], "missing.mp4: no such file or folder"),
+        ([text], "cannot read it as a video"),
+        ([videos["black"]], "no hand found in any of its 6 frames"),
+        ([videos["moving"], "--backend", "openpose"], "unknown pose backend 'openpose'"),
+        ([videos["moving"], "--backend", "remote"], "--backend remote needs --server"),
+        ([videos["moving"], "--every", "0"], "--every must be at least 1"),
+        ([videos["gaps"], "--long-gaps", "reject", "--backend", "mediapipe-lite"], "no hand in source frames 25..31"),
+        ([videos["moving"], "--label", "a/b"], "invalid label"),
+        ([videos["moving"], "--filter", "kalman"], "invalid choice"),
+    ]
+
+
+def test_bad_inputs_are_one_line_and_write_nothing(videos, tmp_path, capsys):
+    for i, (args, message) in enumerate(_bad(tmp_path, videos)):
+        out = tmp_path / f"out{i}"
+        with pytest.raises(SystemExit) as exc:
+            extract(*args, "--out", out)
+        err = capsys.readouterr().err.strip()
+        assert exc.value.code == 2, (args, err)
+        assert message in err and err.splitlines()[-1].startswith("error:"), (message, err)
+        assert "Traceback" not in err and not out.exists()
+        assert not [p for p in tmp_path.iterdir() if p.name.startswith(f".out{i}")]  # no temporary folder left
+    # an existing output is not replaced without --overwrite
+    (tmp_path / "exists").mkdir()
+    with pytest.raises(SystemExit):
+        extract(videos["moving"], "--out", tmp_path / "exists")
+    assert "already exists" in capsys.readouterr().err
+
+
+def test_command_line_bad_input_and_refused_server(videos, tmp_path):
+    import socket
+
+    with socket.socket() as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    for args, message in [([str(tmp_path / "nope.avi")], "no such file"),
+                          ([str(videos["moving"]), "--backend", "remote", "--server", f"127.0.0.1:{port}"], "cannot connect")]:
+        r = subprocess.run([sys.executable, "-m", "smashg_torch.extract", *args, "--out", str(tmp_path / "o")], env=env,
+                           capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2 and message in r.stderr, r.stderr
+        assert r.stderr.strip().count("\n") == 0 and "Traceback" not in r.stderr
+        assert not (tmp_path / "o").exists()
