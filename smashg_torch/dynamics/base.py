@@ -115,6 +115,9 @@ class DynamicsModel:
     """
 
     name = "base"
+    #: the integrator the model was fitted for: "euler" for models of the map
+    #: ``y + f(y)`` (krr, rff, gp); a neural ODE trained through RK4 says "rk4"
+    solver = "euler"
 
     def fit(self, data: TrainData) -> "DynamicsModel":
         raise NotImplementedError
@@ -166,8 +169,17 @@ class GestureModel:
         return self.dynamics.f(Z)
 
     def step(self, Z: np.ndarray, delta: float = 1.0) -> np.ndarray:
-        """One step of the map ``Z + delta f(Z)`` in standardised units. Z: (N, D)."""
-        return Z + delta * self.dynamics.f(Z)
+        """One step of length ``delta`` with the model's own integrator, in standardised units:
+        the map ``Z + delta f(Z)`` for models of the map, one RK4 step for an ODE trained
+        through RK4, and so on. Z: (N, D)."""
+        if self.dynamics.solver == "euler":
+            return Z + delta * self.dynamics.f(Z)
+        import torch
+
+        from .field import integrate
+
+        with torch.no_grad():
+            return integrate(self.field(), Z, steps=1, delta=delta, solver=self.dynamics.solver)[:, 1].cpu().numpy()
 
     def field(self):
         """The vector field ``dz/dt = f(z)`` as a torch module (cached)."""
