@@ -42,7 +42,7 @@ def parse_args(argv=None):
 def _model_available(name: str) -> str | None:
     """None if the model can be used, else why not."""
     from smashg_torch.dynamics import model_class
-    from smashg_torch.evaluate import CONFIG_DIR
+    from smashg_torch.config import CONFIG_DIR
 
     try:
         model_class(name)

@@ -33,6 +33,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from . import __version__
 from .cli import fail, user_errors
+from .config import compose, precheck
 from .data.builtin import open_dataset
 from .data.dataset import Dataset
 from .errors import ConfigError, SmashgError
@@ -41,7 +42,6 @@ from .fileio import atomic_write
 # torch, scikit-learn and the models are imported when first needed, so that a bad option
 # is reported at once
 
-CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
 RECOGNITION = ("auto", "one_step", "likelihood")
 #: the per-clip scalar metrics, in table order (``one_step_clean`` and ``noise_floor`` only
 #: for synthetic hand clips that carry their noise-free truth)
@@ -331,26 +331,8 @@ def run(cfg: DictConfig, echo: bool = True) -> dict:
 
 
 def compose_config(overrides: list[str]) -> DictConfig:
-    """The evaluate config with command-line style ``overrides`` (Hydra's compose API);
-    composition problems (an unknown model, a misspelt key) become one-line ConfigErrors."""
-    from hydra import compose, initialize_config_dir
-    from hydra.errors import HydraException, MissingConfigException
-    from omegaconf.errors import OmegaConfBaseException
-
-    try:
-        with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
-            return compose(config_name="evaluate", overrides=list(overrides))
-    except MissingConfigException as exc:
-        missing = str(getattr(exc, "missing_cfg_file", "") or "")
-        group, _, name = missing.partition("/")
-        if group in ("model", "data", "trainer", "experiment") and name:
-            options = sorted(p.stem for p in (CONFIG_DIR / group).glob("*.yaml"))
-            what = "model" if group == "model" else f"{group} config"
-            raise ConfigError(f"unknown {what} {name!r}; available: {', '.join(options)} (configs/{group}/)") from None
-        raise ConfigError(str(exc).strip().splitlines()[0]) from None
-    except (HydraException, OmegaConfBaseException) as exc:
-        lines = [ln.strip() for ln in str(exc).strip().splitlines() if ln.strip()]
-        raise ConfigError(" ".join(lines[:2]).replace(".. ", ". ") or type(exc).__name__) from None
+    """The evaluate config with command-line style ``overrides``; see :func:`config.compose`."""
+    return compose("evaluate", overrides)
 
 
 @hydra.main(version_base="1.3", config_path="../configs", config_name="evaluate")
@@ -362,8 +344,7 @@ def main(argv: list[str] | None = None) -> None:
     argv = sys.argv[1:] if argv is None else list(argv)
     # Hydra reports a config it cannot compose (model=nonexistent) in many lines with exit 1;
     # compose first, so that such input is one 'error:' line and exit 2 like every other.
-    if not any(a.startswith("-") for a in argv):
-        user_errors(compose_config)([a for a in argv if not a.lstrip("+~").startswith("hydra")])
+    precheck("evaluate", argv)
     _hydra_main()
 
 

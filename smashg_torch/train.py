@@ -18,6 +18,7 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from .cli import fail, user_errors
+from .config import precheck
 from .data.builtin import open_dataset
 from .errors import ConfigError
 from .evaluation import clip_metrics
@@ -58,8 +59,13 @@ def run(cfg: DictConfig) -> dict:
 
 
 @hydra.main(version_base="1.3", config_path="../configs", config_name="train")
-def main(cfg: DictConfig) -> None:
+def _hydra_main(cfg: DictConfig) -> None:
     user_errors(run)(cfg)
+
+
+def main(argv: list[str] | None = None) -> None:
+    precheck("train", sys.argv[1:] if argv is None else list(argv))
+    _hydra_main()
 
 
 if __name__ == "__main__":
