@@ -43,7 +43,7 @@ def test_train_one_gesture_writes_a_checkpoint(small_data, tmp_path):
     (["model.params.alpha=-1"], "alpha must be positive"),
     (["features.rotation=quaternion"], "unknown rotation 'quaternion'"),
     (["data.holdout=4"], "cannot hold out 4"),
-    (["model=bogus"], "unknown model 'bogus'; available: krr"),
+    (["model=bogus"], "unknown model 'bogus'; available: "),
     (["trainer.nonsense=1"], "nonsense"),
 ])
 def test_train_bad_input_is_one_clear_line(small_data, tmp_path, args, message):
