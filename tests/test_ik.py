@@ -1,0 +1,232 @@
+"""Batched IK: stage-1 alignment, recovery of poses made by the model itself, limits, masked
+and degenerate frames, the POSES file and the command line."""
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.transform import Rotation, Slerp
+
+from smashg_torch.data.dataset import Clip, save_clip, save_dataset, Dataset
+from smashg_torch.hand_model import limit_violation, load_hand_model, pose_to_angles
+from smashg_torch.hand_model.anatomy import sample_angles
+from smashg_torch.ik import IKError, IKSettings, fit_keypoints, load_poses, main, poses_to_mesh, save_poses, similarity_align
+
+sys.path.insert(0, str(Path(__file__).parent))
+from test_hand_model import write_fake_mano  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def hand():
+    return load_hand_model("builtin")
+
+
+def make_sequence(model, T, rng, every=10, margin=0.0):
+    """A smooth sequence of known poses (eased between random in-limit keyframes) and its keypoints."""
+    keys = np.arange(0, T + every, every)
+    key_angles = sample_angles(model.limits.double().numpy(), len(keys), rng, margin=margin)
+    u = np.arange(T) / every
+    i = np.minimum(u.astype(int), len(keys) - 2)
+    w = 0.5 - 0.5 * np.cos(np.pi * (u - i))
+    angles = (1 - w)[:, None, None] * key_angles[i] + w[:, None, None] * key_angles[i + 1]
+    F = model.joint_frames.double().numpy()
+    hand_pose = np.einsum("jak,tja->tjk", F[1:], angles[:, 1:]).reshape(T, 45)
+    go = Slerp(keys, Rotation.from_rotvec(rng.normal(0, 0.6, (len(keys), 3))))(np.arange(T)).as_rotvec()
+    scale = rng.uniform(0.9, 1.1, T)
+    transl = np.c_[rng.normal(0, 0.03, (T, 2)), rng.uniform(0.4, 0.6, T)]
+    with torch.no_grad():
+        _, kp = model(go, hand_pose, None, scale, transl)
+    return {"global_orient": go, "hand_pose": hand_pose, "angles": angles, "keypoints": kp.double().numpy()}
+
+
+def angle_errors_deg(a, b):
+    ra, rb = Rotation.from_rotvec(a.reshape(-1, 3)), Rotation.from_rotvec(b.reshape(-1, 3))
+    return np.rad2deg((ra.inv() * rb).magnitude())
+
+
+def anatomical(model, hand_pose):
+    pose = torch.as_tensor(hand_pose.reshape(-1, 15, 3), dtype=torch.float64)
+    return pose_to_angles(pose, model.joint_frames.double()[1:])
+
+
+def test_similarity_align_recovers_a_known_transform():
+    rng = np.random.default_rng(0)
+    src = torch.as_tensor(rng.normal(0, 0.05, (5, 3)))
+    R = torch.as_tensor(Rotation.random(8, random_state=1).as_matrix())
+    s = torch.as_tensor(rng.uniform(0.5, 2.0, 8))
+    t = torch.as_tensor(rng.normal(0, 0.3, (8, 3)))
+    dst = s[:, None, None] * torch.einsum("bij,nj->bni", R, src) + t[:, None]
+    s2, R2, t2 = similarity_align(src, dst)
+    assert torch.allclose(s2, s) and torch.allclose(R2, R, atol=1e-10) and torch.allclose(t2, t)
+
+
+def test_ik_recovers_poses_made_by_the_model(hand):
+    rng = np.random.default_rng(1)
+    seq = make_sequence(hand, 80, rng)
+    out = fit_keypoints(seq["keypoints"], None, hand)
+    assert out["mask"].all() and out["hand_pose"].shape == (80, 45) and out["betas"].shape == (10,)
+    assert np.nanmean(out["residual"]) < 1e-3 and np.nanmax(out["residual"]) < 3e-3  # metres
+    err = angle_errors_deg(seq["hand_pose"], out["hand_pose"])
+    assert err.mean() < 3.0 and np.median(err) < 1.0
+    glob = angle_errors_deg(seq["global_orient"], out["global_orient"])
+    assert glob.mean() < 1.0
+    # the fitted pose reproduces the fitted keypoints through the model
+    _, faces, kp = poses_to_mesh(out, hand=hand)
+    assert np.abs(kp - seq["keypoints"]).max() < 0.01 and faces.shape[1] == 3
+    # joint limits: every output angle inside (the solver clips, and the solution was close)
+    viol = limit_violation(anatomical(hand, out["hand_pose"]), hand.limits.double()[1:])
+    assert float(viol.max()) < 1e-5
+    assert json.loads(out["meta"])["max_clipped_deg"] < 5.0
+
+
+def test_frame_by_frame_gives_the_same_answer_as_the_batch(hand):
+    seq = make_sequence(hand, 6, np.random.default_rng(2))
+    settings = IKSettings(smooth_weight=0.0, fit_shape=False)
+    a = fit_keypoints(seq["keypoints"], None, hand, settings=settings)
+    b = fit_keypoints(seq["keypoints"], None, hand, settings=settings, batched=False)
+    assert angle_errors_deg(a["hand_pose"], b["hand_pose"]).max() < 0.5
+    assert np.allclose(a["residual"], b["residual"], atol=2e-4)
+
+
+def test_targets_outside_the_limits_are_pulled_inside(hand):
+    rng = np.random.default_rng(3)
+    lim = hand.limits.double().numpy().copy()
+    wide = lim.copy()
+    wide[1:, 2, 1] += np.deg2rad(40)  # bend 40 degrees past every limit
+    wide[1:, 2, 0] -= np.deg2rad(30)
+    a = sample_angles(wide, 40, rng)
+    F = hand.joint_frames.double().numpy()
+    hp = np.einsum("jak,tja->tjk", F[1:], a[:, 1:]).reshape(40, 45)
+    with torch.no_grad():
+        _, kp = hand(np.zeros((40, 3)), hp)
+    out = fit_keypoints(kp.double().numpy(), None, hand)
+    viol = limit_violation(anatomical(hand, out["hand_pose"]), hand.limits.double()[1:])
+    assert float(viol.max()) < 1e-5
+    assert json.loads(out["meta"])["max_clipped_deg"] < 5.0  # the penalty held the solution near the limits
+
+
+def test_masked_nan_and_degenerate_frames_are_interpolated(hand):
+    rng = np.random.default_rng(4)
+    seq = make_sequence(hand, 60, rng, every=30)
+    kp = seq["keypoints"].copy()
+    mask = np.ones(60, bool)
+    mask[[10, 11, 40]] = False
+    kp[[10, 11, 40]] = np.nan
+    kp[20] = np.nan  # marked valid but NaN
+    kp[30, [0, 5, 9, 13, 17]] = kp[30, 0] + np.linspace(0, 1, 5)[:, None] * np.array([0.0, -0.08, 0.0])  # collinear knuckles
+    messages = []
+    out = fit_keypoints(kp, mask, hand, log=messages.append)
+    assert any("NaN" in m and "20" in m for m in messages)
+    assert any("degenerate knuckles" in m and "30" in m for m in messages)
+    left_out = [10, 11, 20, 30, 40]
+    assert list(np.flatnonzero(~out["mask"])) == left_out
+    assert np.isnan(out["residual"][left_out]).all() and np.isfinite(out["residual"][out["mask"]]).all()
+    meta = json.loads(out["meta"])
+    assert meta["degenerate_frames"] == [30] and meta["nan_frames"] == [20] and meta["masked_frames"] == [10, 11, 40]
+    # interpolated anatomical angles lie between the neighbours' (linear), and near the truth of a smooth motion
+    A = anatomical(hand, out["hand_pose"]).numpy()
+    assert np.allclose(A[10], A[9] + (A[12] - A[9]) / 3, atol=1e-6)
+    assert np.allclose(A[11], A[9] + 2 * (A[12] - A[9]) / 3, atol=1e-6)
+    assert np.median(angle_errors_deg(seq["hand_pose"][left_out], out["hand_pose"][left_out])) < 5.0
+    assert np.isfinite(out["global_orient"]).all() and np.isfinite(out["transl"]).all()
+
+
+def test_no_valid_frame_is_an_error(hand):
+    with pytest.raises(IKError, match="no valid frame"):
+        fit_keypoints(np.full((5, 21, 3), np.nan), None, hand, log=lambda m: None)
+    with pytest.raises(IKError, match=r"\(T, 21, 3\)"):
+        fit_keypoints(np.zeros((5, 20, 3)), None, hand)
+
+
+def test_ik_with_a_mano_model(tmp_path):
+    write_fake_mano(tmp_path / "MANO_LEFT.pkl")
+    mano = load_hand_model("mano", mano_dir=tmp_path)
+    seq = make_sequence(mano, 50, np.random.default_rng(5))
+    out = fit_keypoints(seq["keypoints"], None, mano)
+    assert np.nanmean(out["residual"]) < 1e-3
+    assert np.median(angle_errors_deg(seq["hand_pose"], out["hand_pose"])) < 1.5
+    meta = json.loads(out["meta"])
+    assert meta["hand_model"] == "mano" and meta["mano_dir"] == str(tmp_path.resolve())
+    verts, faces, _ = poses_to_mesh(out)  # rebuilds the model from meta
+    assert verts.shape == (50, 778, 3) and faces.shape == (1538, 3)
+
+
+# --------------------------------------------------------------------------------------
+# files and the command line
+# --------------------------------------------------------------------------------------
+
+
+@pytest.fixture
+def clip_file(tmp_path, hand):
+    seq = make_sequence(hand, 30, np.random.default_rng(6))
+    mask = np.ones(30, bool)
+    mask[7] = False
+    kp = seq["keypoints"].copy()
+    kp[7] = np.nan
+    clip = Clip(name="ok_000", label="ok", mask=mask, keypoints=kp, fps=15.0, handedness="left")
+    return save_clip(clip, tmp_path / "clip.npz"), clip
+
+
+def test_poses_file_round_trip(tmp_path, clip_file, hand):
+    _, clip = clip_file
+    out = fit_keypoints(clip.keypoints, clip.mask, hand, log=lambda m: None)
+    path = save_poses(tmp_path / "POSES.npz", out)
+    poses = load_poses(path)
+    for key in ("global_orient", "hand_pose", "betas", "scale", "transl", "residual", "mask", "target_keypoints"):
+        assert np.array_equal(poses[key], out[key], equal_nan=True), key
+    assert poses["meta"]["hand_model"] == "builtin" and poses["meta"]["side"] == "left"
+    verts, faces, kp = poses_to_mesh(poses)
+    assert verts.shape == (30, hand.num_vertices, 3) and kp.shape == (30, 21, 3) and verts.dtype == np.float32
+
+
+def test_cli_writes_poses(tmp_path, clip_file, capsys):
+    path, clip = clip_file
+    out = tmp_path / "out" / "POSES.npz"
+    assert main([str(path), "--out", str(out), "--iters", "6"]) == 0
+    poses = load_poses(out)
+    assert poses["hand_pose"].shape == (30, 45) and not poses["mask"][7]
+    assert poses["meta"]["source"] == str(path) and poses["meta"]["settings"]["iters"] == 6
+    assert "1 frames" not in capsys.readouterr().out
+    # a dataset folder with --clip
+    root = save_dataset(Dataset(clips=[clip], labels=["ok"]), tmp_path / "ds")
+    assert main([str(root), "--clip", "ok_000", "--out", str(tmp_path / "p2.npz"), "--iters", "3"]) == 0
+    assert (tmp_path / "p2.npz").is_file()
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        ([], "clip file not found"),
+        (["--hand", "smplx"], "unknown hand model 'smplx'"),
+        (["--hand", "mano"], "needs --mano-dir"),
+        (["--hand", "mano", "--mano-dir", "MANODIR"], "MANO_LEFT.pkl: not a readable MANO model file"),
+        (["--clip", "x"], "--clip is only for a dataset folder"),
+        (["--iters", "-1"], "--iters must be >= 0"),
+    ],
+)
+def test_cli_bad_inputs_exit_2_and_write_nothing(tmp_path, clip_file, capsys, extra, message):
+    path, _ = clip_file
+    mano = tmp_path / "mano"
+    mano.mkdir()
+    (mano / "MANO_LEFT.pkl").write_bytes(b"garbage")
+    source = tmp_path / "missing.npz" if message == "clip file not found" else path
+    out = tmp_path / "o" / "POSES.npz"
+    args = [str(source), "--out", str(out)] + [str(mano) if a == "MANODIR" else a for a in extra]
+    with pytest.raises(SystemExit) as exc:
+        main(args)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: ") and message in err[0]
+    assert not out.exists() and not out.parent.exists()
+
+
+def test_cli_dataset_folder_errors(tmp_path, clip_file, capsys):
+    _, clip = clip_file
+    root = save_dataset(Dataset(clips=[clip], labels=["ok"]), tmp_path / "ds")
+    for args, message in (([], "needs --clip NAME (one of ok_000)"), (["--clip", "nope"], "no clip named 'nope'")):
+        with pytest.raises(SystemExit) as exc:
+            main([str(root), "--out", str(tmp_path / "P.npz")] + args)
+        assert exc.value.code == 2 and message in capsys.readouterr().err
+    assert not (tmp_path / "P.npz").exists()
