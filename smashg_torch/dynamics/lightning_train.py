@@ -159,6 +159,7 @@ def train_module(module: torch.nn.Module, loss_fn, data: TrajectoryDataModule, t
         warnings.filterwarnings("ignore", ".*log_every_n_steps.*")
         warnings.filterwarnings("ignore", ".*GPU available but not used.*")
         warnings.filterwarnings("ignore", ".*LeafSpec.*")
+        warnings.filterwarnings("ignore", ".*exists and is not empty.*")  # a model's phases share a log folder
         pl_trainer = L.Trainer(
             max_epochs=cfg["max_epochs"], accelerator=cfg["accelerator"], devices=1, precision=cfg["precision"],
             logger=CSVLogger(str(log_dir), name=name), callbacks=callbacks, enable_progress_bar=bool(cfg["progress"]),
