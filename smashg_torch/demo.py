@@ -20,6 +20,7 @@ from tqdm.auto import tqdm
 from . import __version__
 from .analysis import plots
 from .cli import user_errors
+from .errors import SmashgError
 from .data.builtin import open_dataset
 from .data.dataset import save_dataset
 from .evaluation import clip_metrics, recognise
@@ -42,7 +43,52 @@ def parse_args(argv=None):
     p.add_argument("--alpha", type=float, default=0.1, help="kernel ridge alpha (default: 0.1)")
     p.add_argument("--gamma", type=float, default=0.01, help="RBF gamma (default: 0.01)")
     p.add_argument("--seed", type=int, default=0, help="seed for data generation and synthesis noise (default: 0)")
-    return p.parse_args(argv)
+    p.add_argument("--render", default="all",
+                   help="render one real and one synthesised clip per gesture to video: 'all' (default), 'none', "
+                        "or a comma-separated list of gestures")
+    p.add_argument("--render-backend", default="auto", choices=("auto", "egl", "osmesa", "matplotlib"),
+                   help="renderer (default: auto, the first of egl, osmesa, matplotlib that works)")
+    args = p.parse_args(argv)
+    if args.holdout < 0 or args.n_synth < 1 or args.steps < 1 or args.sigma < 0:
+        p.error("--holdout must be >= 0, --n-synth and --steps >= 1, --sigma >= 0")
+    return args
+
+
+def render_list(choice: str, dataset) -> list[str]:
+    """The gestures to render: 'all', 'none' or a comma-separated list (hand datasets only)."""
+    from .training import normalize_label
+
+    if choice == "none" or dataset.kind != "hand":
+        return []
+    if choice == "all":
+        return list(dataset.labels)
+    names = [normalize_label(x) for x in choice.split(",") if x.strip()]
+    unknown = [n for n in names if n not in dataset.labels]
+    if unknown:
+        raise SmashgError(f"--render: unknown gesture(s) {', '.join(unknown)}; this dataset has: {', '.join(dataset.labels)}")
+    return names
+
+
+def render_gestures(out: Path, gestures: list[str], real: dict, synth: dict, fps: float, backend: str) -> dict:
+    """Fit the built-in hand mesh to one real and one synthesised clip per gesture and render
+    each side by side with its keypoints to ``out/videos/<gesture>_{real,synth}.mp4``."""
+    from .hand_model import load_hand_model
+    from .rendering.mesh import MeshRenderer
+    from .rendering.pipeline import render_clip_video
+
+    hand = load_hand_model("builtin")
+    videos, fit_s, frames, render_s = [], 0.0, 0, 0.0
+    with MeshRenderer((640, 480), backend=backend) as renderer:
+        for g in gestures:
+            for kind, (keypoints, mask) in (("real", real[g]), ("synth", synth[g])):
+                path = out / "videos" / f"{g}_{kind}.mp4"
+                res = render_clip_video(keypoints, mask, path, fps=fps, hand=hand, renderer=renderer,
+                                        title=f"{g} ({'real' if kind == 'real' else 'synthesised'})")
+                videos.append(path)
+                fit_s, frames, render_s = fit_s + res.fit_seconds, frames + res.n_frames, render_s + res.render_seconds
+        name = renderer.backend
+    return {"videos": [str(v) for v in videos], "backend": name, "frames": frames,
+            "fit_ms_per_frame": 1000 * fit_s / max(frames, 1), "render_fps": frames / max(render_s, 1e-9)}
 
 
 def _stage(bar, text):
@@ -54,11 +100,12 @@ def _stage(bar, text):
 def run(args) -> dict:
     t_start = time.perf_counter()
     out = Path(args.out)
-    bar = tqdm(total=7, bar_format="{desc:<38} {bar:20} {n_fmt}/{total_fmt} [{elapsed}]")
+    bar = tqdm(total=8, bar_format="{desc:<38} {bar:20} {n_fmt}/{total_fmt} [{elapsed}]")
     bar.set_description("loading data")
     dataset = open_dataset(args.data, generate=True, seed=args.seed, log=lambda m: tqdm.write(m))
     spec = FeatureSpec() if dataset.kind == "hand" else None
     train_idx, test_idx = split_holdout(dataset, args.holdout)
+    render = render_list(args.render, dataset)
     _stage(bar, "training kernel ridge models")
     gestures = list(dataset.labels) + [ALL]
     models = fit_models(dataset, gestures, "krr", {"alpha": args.alpha, "gamma": args.gamma}, spec, train_idx)
@@ -115,6 +162,14 @@ def run(args) -> dict:
     recog = [(c.label, recognise({g: models[g] for g in dataset.labels}, c)[0]) for c in held_all]
     accuracy = float(np.mean([a == b for a, b in recog])) if recog else float("nan")
 
+    _stage(bar, f"rendering {2 * len(render)} videos" if render else "rendering skipped")
+    rendering = None
+    if render:
+        real_clips = {g: next(dataset.clips[i] for i in test_idx + train_idx if dataset.clips[i].label == g) for g in render}
+        rendering = render_gestures(out, render, {g: (c.keypoints, c.mask) for g, c in real_clips.items()},
+                                    {g: (syn[g].keypoints[0], np.ones(len(syn[g].keypoints[0]), bool)) for g in render},
+                                    fps=dataset.clips[0].fps, backend=args.render_backend)
+
     _stage(bar, "writing summary")
     wall = time.perf_counter() - t_start
     unit = "mm" if spec else "units"
@@ -127,6 +182,7 @@ def run(args) -> dict:
         "per_gesture": per_gesture,
         "mean": {k: float(np.mean([v[k] for v in per_gesture.values()])) for k in next(iter(per_gesture.values())) if k != "clips"} if per_gesture else {},
         "recognition": {"accuracy": accuracy, "clips": len(recog), "pairs": recog},
+        "rendering": rendering,
         "wall_seconds": wall,
         "machine": f"{platform.machine()}, {platform.python_version()}",
     }
@@ -156,6 +212,12 @@ def metrics_table(metrics: dict) -> str:
 def summary_markdown(metrics: dict, figures: list[Path], out: Path) -> str:
     r = metrics["recognition"]
     figs = "\n".join(f"- [{p.name}]({p.name})" for p in figures)
+    rend = metrics.get("rendering")
+    if rend:
+        figs += "\n\n## Videos\n\nThe built-in hand mesh fitted by batched inverse kinematics "
+        figs += f"({rend['fit_ms_per_frame']:.1f} ms per frame) and rendered with {rend['backend']} "
+        figs += f"({rend['render_fps']:.0f} frames/s, encoding included), beside the input keypoints:\n\n"
+        figs += "\n".join(f"- [{Path(v).name}](videos/{Path(v).name})" for v in rend["videos"])
     return f"""# smashg-torch demo
 
 Dataset `{metrics['dataset']}`, model: kernel ridge regression (alpha {metrics['model']['alpha']},

@@ -70,7 +70,8 @@ def test_train_on_generic_state_trajectories(tmp_path):
 
 def test_demo_end_to_end(small_data, tmp_path):
     out = tmp_path / "demo"
-    r = run(["smashg_torch.demo", "--out", str(out), "--data", str(small_data), "--holdout", "1", "--n-synth", "3"], tmp_path)
+    r = run(["smashg_torch.demo", "--out", str(out), "--data", str(small_data), "--holdout", "1", "--n-synth", "3",
+             "--render", "ok,thumbs-up"], tmp_path)
     assert r.returncode == 0, r.stderr
     metrics = json.loads((out / "metrics.json").read_text())
     assert set(metrics["per_gesture"]) == {"paper", "scissors", "thumbs_up", "ok", "call_me", "lets_drink"}
@@ -83,6 +84,15 @@ def test_demo_end_to_end(small_data, tmp_path):
     assert "| **mean** |" in (out / "summary.md").read_text()
     syn = json.loads((out / "synthesis" / "ok" / "dataset.json").read_text())
     assert len(syn["clips"]) == 3 and syn["clips"][0]["frames"] == 31
+    # the last stage: one real and one synthesised clip per asked gesture, fitted and rendered
+    videos = sorted(p.name for p in (out / "videos").iterdir())
+    assert videos == ["ok_real.mp4", "ok_synth.mp4", "thumbs_up_real.mp4", "thumbs_up_synth.mp4"]
+    assert metrics["rendering"]["frames"] > 4 * 20 and "ok_synth.mp4" in (out / "summary.md").read_text()
+
+
+def test_demo_rejects_an_unknown_gesture_to_render(small_data, tmp_path):
+    r = run(["smashg_torch.demo", "--out", str(tmp_path / "o"), "--data", str(small_data), "--render", "wave"], tmp_path)
+    assert r.returncode == 2 and "unknown gesture(s) wave" in r.stderr
 
 
 def test_demo_refuses_a_folder_that_is_not_a_dataset(tmp_path):
