@@ -107,6 +107,7 @@ def main(argv=None) -> int:
     p.add_argument("--iters", type=int, default=IKSettings.iters)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", type=Path, help="also write the rows here")
+    p.add_argument("--no-render", action="store_true", help="skip the rendering frames/s")
     args = p.parse_args(argv)
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         print("error: --device cuda: CUDA is not available here", file=sys.stderr)
@@ -171,9 +172,48 @@ def main(argv=None) -> int:
     speed_default = rows[2]["ms_per_frame"] / rows[0]["ms_per_frame"]
     print(f"\nbatched vs frame by frame on the self targets: {speed:.0f}x faster per frame for the same work, "
           f"{speed_default:.0f}x with the default clip-wide terms (smoothness, shape fit and {max(settings.iters // 2, 1)} more steps)")
+    render_rows = [] if args.no_render else render_rates(model, ds.clips[0])
+    if render_rows:
+        print(f"\nrendering the fit of {ds.clips[0].name} ({len(ds.clips[0])} frames) at 640x480:\n")
+        print("| backend | render only (frames/s) | side by side + H.264 mp4 (frames/s) |")
+        print("|---|---:|---:|")
+        for r in render_rows:
+            print(f"| {r['backend']} | {r['render_fps']:.1f} | {r['video_fps']:.1f} |")
     if args.json:
-        args.json.write_text(json.dumps({"rows": rows, "speedup": speed, "device": args.device}, indent=1))
+        args.json.write_text(json.dumps({"rows": rows, "speedup": speed, "device": args.device, "render": render_rows}, indent=1))
     return 0
+
+
+def render_rates(model, clip) -> list[dict]:
+    """Frames/s of each GL-free or GL backend that works here: mesh only, and the whole
+    side-by-side video (skeleton, mesh, H.264 encoding)."""
+    import tempfile
+
+    from smashg_torch.rendering.errors import RenderError
+    from smashg_torch.rendering.mesh import MeshRenderer
+    from smashg_torch.rendering.pipeline import render_sequence
+
+    out = fit_keypoints(clip.keypoints, clip.mask, model, log=lambda m: None)
+    vertices, faces, _ = poses_to_mesh(out, hand=model)
+    rows = []
+    for backend in ("egl", "matplotlib"):
+        try:
+            renderer = MeshRenderer((640, 480), backend=backend)
+        except RenderError as exc:
+            print(f"({backend}: not available: {exc})")
+            continue
+        with renderer:
+            renderer.set_view(vertices.reshape(-1, 3))
+            renderer.render(vertices[0], faces)  # warm-up (shader compilation)
+            t0 = time.perf_counter()
+            for v in vertices:
+                renderer.render(v, faces)
+            render_fps = len(vertices) / (time.perf_counter() - t0)
+            with tempfile.TemporaryDirectory() as tmp:
+                res = render_sequence(vertices, faces, clip.keypoints, clip.mask, fitted=out["mask"], mp4=Path(tmp) / "v.mp4",
+                                      size=(640, 480), side_by_side_view=True, renderer=renderer)
+        rows.append({"backend": backend, "render_fps": render_fps, "video_fps": res.render_fps})
+    return rows
 
 
 if __name__ == "__main__":
