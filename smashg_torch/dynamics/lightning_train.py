@@ -19,6 +19,7 @@ import tempfile
 import warnings
 from pathlib import Path
 
+import lightning as L
 import numpy as np
 import torch
 from torch.utils.data import DataLoader, TensorDataset
@@ -67,7 +68,7 @@ def pairs(trajectories: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     return w[:, 0], w[:, 1]
 
 
-class TrajectoryDataModule:
+class TrajectoryDataModule(L.LightningDataModule):
     """Batches from standardised trajectories for one of three kinds of loss.
 
     ``kind="pairs"``: batches ``(y_t (B, D), y_next (B, D))``; ``kind="windows"``: batches of
@@ -78,6 +79,7 @@ class TrajectoryDataModule:
 
     def __init__(self, train: list[np.ndarray], val: list[np.ndarray] | None = None, kind: str = "pairs",
                  window: int = 4, batch_size: int = 256, val_clips: int = 1, dtype=torch.float64):
+        super().__init__()
         if kind not in ("pairs", "windows", "full"):
             raise ValueError(f"unknown batch kind {kind!r}")
         train, val = list(train), list(val or [])
@@ -103,12 +105,11 @@ class TrajectoryDataModule:
         return self._loader(self.train_set, shuffle=True)
 
     def val_dataloader(self):
-        return self._loader(self.val_set, shuffle=False) if self.val_set is not None else None
+        # Lightning treats an empty list as "no validation"
+        return self._loader(self.val_set, shuffle=False) if self.val_set is not None else []
 
 
 def _lit_module(module, loss_fn, lr, weight_decay):
-    import lightning as L
-
     class LitField(L.LightningModule):
         def __init__(self):
             super().__init__()
@@ -138,7 +139,6 @@ def train_module(module: torch.nn.Module, loss_fn, data: TrajectoryDataModule, t
     validation data); the best epoch's weights are restored from Lightning's checkpoint,
     read back with ``weights_only=True``.
     """
-    import lightning as L
     from lightning.pytorch.callbacks import EarlyStopping, ModelCheckpoint
     from lightning.pytorch.loggers import CSVLogger
 
@@ -165,7 +165,7 @@ def train_module(module: torch.nn.Module, loss_fn, data: TrajectoryDataModule, t
             logger=CSVLogger(str(log_dir), name=name), callbacks=callbacks, enable_progress_bar=bool(cfg["progress"]),
             enable_model_summary=False, deterministic=True, num_sanity_val_steps=0,
         )
-        pl_trainer.fit(lit, train_dataloaders=data.train_dataloader(), val_dataloaders=data.val_dataloader())
+        pl_trainer.fit(lit, datamodule=data)
     if ckpt.best_model_path and os.path.exists(ckpt.best_model_path):
         state = torch.load(ckpt.best_model_path, map_location="cpu", weights_only=True)["state_dict"]
         module.load_state_dict({k.removeprefix("module."): v for k, v in state.items()})
