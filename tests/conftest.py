@@ -22,3 +22,14 @@ def random_hand(rng: np.random.Generator, batch=(), scale=0.08) -> np.ndarray:
 @pytest.fixture
 def rng():
     return np.random.default_rng(1234)
+
+
+def run_main(main, argv, capsys):
+    """Run a command's ``main(argv)`` in-process; returns (exit code, stdout, stderr)."""
+    try:
+        main([str(a) for a in argv])
+        code = 0
+    except SystemExit as exc:
+        code = exc.code
+    cap = capsys.readouterr()
+    return code, cap.out, cap.err

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from conftest import run_main as run_in_process
 import pytest
 import torch
 from scipy.linalg import expm
@@ -156,13 +157,7 @@ def test_rk4_beats_euler_on_a_trained_model(env):
 
 
 def run_main(argv, capsys):
-    try:
-        compare_cmd.main([str(a) for a in argv])
-        code = 0
-    except SystemExit as exc:
-        code = exc.code
-    cap = capsys.readouterr()
-    return code, cap.out, cap.err
+    return run_in_process(compare_cmd.main, argv, capsys)
 
 
 def test_compare_command_writes_table_csv_json_and_plots(env, tmp_path):

@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from conftest import run_main as run_in_process
 import pytest
 
 from smashg_torch import rollout as rollout_cmd
@@ -110,14 +111,7 @@ def test_a_diverging_rollout_is_saved_with_its_non_finite_frames_masked(env, tmp
 
 
 def run_main(argv, capsys):
-    """Run the command in-process; returns (exit code, stdout, stderr)."""
-    try:
-        rollout_cmd.main([str(a) for a in argv])
-        code = 0
-    except SystemExit as exc:
-        code = exc.code
-    cap = capsys.readouterr()
-    return code, cap.out, cap.err
+    return run_in_process(rollout_cmd.main, argv, capsys)
 
 
 def test_euler_with_delta_one_is_the_studys_map_through_the_files(env, tmp_path):
