@@ -12,7 +12,8 @@ from smashg_torch.dynamics.node import NODEDynamics
 from smashg_torch.errors import ConfigError, SmashgError
 
 D, K = 4, 4
-SMALL = {"hidden": [32, 32], "window": K, "warm_epochs": 50}
+# tanh, weight_decay=0 (the defaults before they were tuned for jittery hand data): a clean known field to fit closely
+SMALL = {"hidden": [32, 32], "activation": "tanh", "window": K, "warm_epochs": 50, "weight_decay": 0.0}
 
 
 def true_field(y):
@@ -171,10 +172,27 @@ def test_field_exports_to_onnx(rng):
                                     ({"window": 0}, "window must be an integer >= 1"),
                                     ({"hidden": [32, 0]}, "hidden layer sizes"), ({"hidden": "big"}, "hidden"),
                                     ({"solver": "leapfrog"}, "unknown solver 'leapfrog'"),
-                                    ({"warm_epochs": -1}, "warm_epochs"), ({"epochs": 1.5}, "epochs")])
+                                    ({"warm_epochs": -1}, "warm_epochs"), ({"epochs": 1.5}, "epochs"),
+                                    ({"weight_decay": -0.1}, "weight_decay"), ({"weight_decay": "big"}, "weight_decay")])
 def test_bad_parameters(kw, msg):
     with pytest.raises(ConfigError, match=msg):
         NODEDynamics(**kw)
+
+
+def test_weight_decay_overrides_the_trainer(rng, monkeypatch):
+    from smashg_torch.dynamics import lightning_train
+
+    seen, train = [], lightning_train.train_module
+
+    def spy(module, loss_fn, dm, cfg, name="model"):
+        seen.append(cfg["weight_decay"])
+        return train(module, loss_fn, dm, cfg, name=name)
+
+    monkeypatch.setattr(lightning_train, "train_module", spy)
+    data = TrainData.from_trajectories(clips(rng, 3, T=8), trainer={"max_epochs": 1, "weight_decay": 0.5})
+    NODEDynamics(hidden=[8], warm_epochs=1, epochs=1).fit(data)
+    NODEDynamics(hidden=[8], warm_epochs=1, epochs=1, weight_decay=None).fit(data)
+    assert seen == [0.01, 0.01, 0.5, 0.5] and NODEDynamics().params()["weight_decay"] == 0.01
 
 
 def test_registered_by_name():

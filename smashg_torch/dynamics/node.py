@@ -8,6 +8,9 @@ squared error over the ``k`` predicted frames. A warm start fits the one-step lo
 through :func:`~smashg_torch.dynamics.lightning_train.train_module` (early stopping on the
 held-out clip, best epoch kept).
 
+Weight decay (the model's own ``weight_decay``, 0.01 by default) is what keeps the field from
+fitting the frames' jitter; see :class:`NODEDynamics` for the measurements behind the defaults.
+
 The last layer starts small, so the initial field is nearly zero (no motion), and state
 dimensions that never move in the training pairs (constant features, e.g. bone components
 fixed by the palm frame) are masked to an exactly zero velocity: the standardiser leaves
@@ -58,12 +61,19 @@ class NODEDynamics(DynamicsModel):
     ``hidden``: hidden layer sizes; ``activation``: tanh | softplus | silu; ``window``: k,
     frames integrated per window; ``solver``: the training solver (one step per frame);
     ``warm_epochs``: epochs of the one-step warm start (0: none); ``epochs``: epochs of the
-    k-step phase (None: the trainer's ``max_epochs``; 0: none); ``seed``: the initial weights.
+    k-step phase (None: the trainer's ``max_epochs``; 0: none); ``weight_decay``: Adam's L2
+    penalty for this model (None: the trainer's ``weight_decay``); ``seed``: the initial weights.
     Learning rate, batch size, early stopping, precision come from the trainer settings.
+
+    Defaults, from 3-fold cross-validation on the built-in data (a few hundred noisy pairs of
+    D = 63 per gesture): without weight decay the field overfits the jitter (training loss a
+    third of the held-out clip's) and is worse one step ahead than predicting no motion;
+    ``weight_decay=0.01`` with one hidden layer of 32 (softplus) fixed that, where input noise
+    injection, a longer window, euler training and distilling kernel ridge did not help.
     """
 
-    def __init__(self, hidden=(128, 128), activation: str = "tanh", window: int = 4, solver: str = "rk4",
-                 warm_epochs: int = 50, epochs: int | None = None, seed: int = 0):
+    def __init__(self, hidden=(32,), activation: str = "softplus", window: int = 4, solver: str = "rk4",
+                 warm_epochs: int = 50, epochs: int | None = None, weight_decay: float | None = 0.01, seed: int = 0):
         if _is_int(hidden):
             hidden = [hidden]
         try:
@@ -82,11 +92,15 @@ class NODEDynamics(DynamicsModel):
             raise ConfigError(f"node: warm_epochs must be an integer >= 0, got {warm_epochs!r}")
         if epochs is not None and (not _is_int(epochs) or epochs < 0):
             raise ConfigError(f"node: epochs must be an integer >= 0 or null (the trainer's max_epochs), got {epochs!r}")
+        if weight_decay is not None and (isinstance(weight_decay, bool) or not isinstance(weight_decay, (int, float))
+                                         or not weight_decay >= 0):
+            raise ConfigError(f"node: weight_decay must be a number >= 0 or null (the trainer's), got {weight_decay!r}")
         if not _is_int(seed):
             raise ConfigError(f"node: seed must be an integer, got {seed!r}")
         self.hidden = [int(h) for h in hidden]
         self.activation, self.window, self.solver = activation, int(window), solver
         self.warm_epochs, self.epochs, self.seed = int(warm_epochs), None if epochs is None else int(epochs), int(seed)
+        self.weight_decay = None if weight_decay is None else float(weight_decay)
         self._state: dict[str, np.ndarray] | None = None
         self._field = None
 
@@ -102,6 +116,8 @@ class NODEDynamics(DynamicsModel):
         from .lightning_train import trainer_settings, train_module
 
         cfg = trainer_settings(data.trainer)
+        if self.weight_decay is not None:
+            cfg["weight_decay"] = self.weight_decay
         dtype = torch.float32 if str(cfg["precision"]).startswith("32") else torch.float64
         trajs, val_clips = list(data.trajectories), cfg["val_clips"]
         if not trajs:  # pairs only: each pair is a two-frame clip, no clip held out
@@ -142,7 +158,8 @@ class NODEDynamics(DynamicsModel):
     # -- save / load ---------------------------------------------------------------------
     def params(self) -> dict:
         return {"hidden": list(self.hidden), "activation": self.activation, "window": self.window,
-                "solver": self.solver, "warm_epochs": self.warm_epochs, "epochs": self.epochs, "seed": self.seed}
+                "solver": self.solver, "warm_epochs": self.warm_epochs, "epochs": self.epochs,
+                "weight_decay": self.weight_decay, "seed": self.seed}
 
     def arrays(self) -> dict[str, np.ndarray]:
         if self._state is None:
