@@ -55,7 +55,7 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from .cli import user_errors
 from .errors import DatasetError, SmashgError
-from .fileio import atomic_write
+from .fileio import atomic_write, read_npz
 from .hand_model import HAND_MODELS, HandModel, load_hand_model
 from .hand_model.anatomy import MANO_CHILD, NUM_JOINTS
 from .hand_model.anatomy import MANO_PARENTS
@@ -528,13 +528,7 @@ def save_poses(path, poses: dict) -> Path:
 def load_poses(path) -> dict:
     """Read a POSES.npz -> dict of numpy arrays; ``meta`` becomes a dict."""
     path = Path(path)
-    if not path.is_file():
-        raise DatasetError(f"{path}: poses file not found")
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            poses = {k: z[k] for k in z.files}
-    except Exception as exc:
-        raise DatasetError(f"{path}: not a readable poses .npz ({exc})") from None
+    poses = read_npz(path, "poses")
     missing = [k for k in POSE_ARRAYS + ("meta",) if k not in poses]
     if missing:
         raise DatasetError(f"{path}: missing array(s) {', '.join(missing)}")

@@ -29,7 +29,7 @@ from typing import Iterable
 import numpy as np
 
 from ..errors import DatasetError
-from ..fileio import atomic_write
+from ..fileio import atomic_write, read_npz
 from ..layout import NUM_KEYPOINTS
 
 FORMAT_NAME = "smashg-dataset"
@@ -161,13 +161,7 @@ def save_clip(clip: Clip, path: str | os.PathLike) -> Path:
 def load_clip(path: str | os.PathLike, labels: Iterable[str] | None = None) -> Clip:
     """Read and validate one clip file; ``labels`` (if given) are the allowed labels."""
     path = Path(path)
-    if not path.is_file():
-        raise DatasetError(f"{path}: clip file not found")
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
-    except Exception as exc:  # zip/format errors surface as many types
-        raise DatasetError(f"{path}: not a readable .npz clip ({exc})") from None
+    arrays = read_npz(path, "clip")
     if "meta" not in arrays or "mask" not in arrays:
         raise DatasetError(f"{path}: clip must contain 'meta' and 'mask' arrays, found {sorted(arrays)}")
     try:

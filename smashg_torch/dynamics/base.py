@@ -16,7 +16,7 @@ from typing import Callable, Iterable
 import numpy as np
 
 from ..errors import ConfigError, SmashgError
-from ..fileio import atomic_write
+from ..fileio import atomic_write, read_npz
 
 MODEL_REGISTRY: dict[str, type] = {}
 #: models shipped with the package; each lives in ``smashg_torch/dynamics/<name>.py`` and is
@@ -223,8 +223,7 @@ def load_model(folder: str | os.PathLike) -> GestureModel:
     if meta.get("format") != CHECKPOINT_FORMAT:
         raise SmashgError(f"{meta_path}: not a smashg dynamics checkpoint")
     cls = model_class(meta["model"])
-    with np.load(arr_path, allow_pickle=False) as z:
-        arrays = {k: z[k] for k in z.files}
+    arrays = read_npz(arr_path, "model arrays", SmashgError)
     dyn = cls(**meta["params"])
     dyn.set_arrays({k[4:]: v for k, v in arrays.items() if k.startswith("dyn.")})
     std = Standardizer(mean=arrays["std.mean"], scale=arrays["std.scale"])
