@@ -18,13 +18,16 @@ faces +y.
 
 Orientation is stored relative to :data:`REFERENCE_ORIENTATION`, a left hand held up with the
 palm to the camera (camera frame: x right, y down, z forward): ``O_rel = O C^T`` is the rotation
-(in camera axes) that takes the reference hand to this one, so the study's starting fist has
-angles near zero. Euler angles are ``O_rel = Ry(yaw) Rx(tilt) Rz(roll)``: roll about the
-camera's optical axis (turning the hand in the image, as thumbs-up does), yaw about the
-vertical (turning the palm away, as call-me does), and the middle angle, the one limited to
-+-90 deg, is the forward/back tilt that gestures use least. The round trip is exact except
-within ~1e-6 rad of tilt = +-90 deg, where the 6-D option (first two columns of ``O_rel``)
-should be used.
+(in camera axes) that takes the reference hand to this one. The reference puts the
+wrist->index-knuckle line straight up, but in an upright hand that line leans toward the thumb,
+so the study's starting fist is not at zero: on the built-in data its first frames have roll
+-27 to -8 deg (mean -19; the generator's unturned fist is at -17), tilt -7 to +19 and yaw
+-17 to +21 deg (both means within 4 deg of zero). Euler angles are
+``O_rel = Ry(yaw) Rx(tilt) Rz(roll)``: roll about the camera's optical axis (turning the hand in
+the image, as thumbs-up does), yaw about the vertical (turning the palm away, as call-me does),
+and the middle angle, the one limited to +-90 deg, is the forward/back tilt that gestures use
+least. The round trip is exact except within ~1e-6 rad of tilt = +-90 deg, where the 6-D
+option (first two columns of ``O_rel``) should be used.
 
 All functions take numpy arrays or torch tensors with any leading batch shape and return
 the same type; torch inputs keep their autograd graph.
@@ -39,6 +42,9 @@ import torch
 from .layout import BONES, INDEX_MCP, NUM_BONES, NUM_KEYPOINTS, PINKY_MCP, WRIST
 
 ROTATIONS = ("euler", "6d")
+
+#: wrist->knuckle distances (m) below this count as zero: the palm frame is then undefined
+MIN_PALM_LENGTH = 1e-9
 
 #: palm orientation O (columns r1, r2, r3 in camera axes) of a left hand held up, palm to the
 #: camera: index knuckle up (-y), back-of-hand normal away from the camera (+z), r3 to the thumb (-x)
@@ -103,18 +109,29 @@ def _unit(x: torch.Tensor) -> torch.Tensor:
 def palm_frame(keypoints):
     """Palm rotation ``R`` (..., 3, 3), rows r1, r2, r3, taking world vectors into the palm frame.
 
-    keypoints: (..., 21, 3). Raises ValueError where the wrist and the index and pinky
-    knuckles are (nearly) collinear, since the frame is then undefined.
+    keypoints: (..., 21, 3), all finite. Raises ValueError naming the frame(s) where a keypoint
+    is NaN or infinite, where the index or pinky knuckle lies on the wrist (within
+    :data:`MIN_PALM_LENGTH`), or where the wrist and the two knuckles are (nearly) collinear,
+    since the frame is then undefined; no NaN comes out without an error.
     """
     k, was_numpy = _to_torch(keypoints)
     _check_keypoints(k)
-    u = _unit(k[..., INDEX_MCP, :] - k[..., WRIST, :])
-    v = _unit(k[..., PINKY_MCP, :] - k[..., WRIST, :])
+    _check_finite(k)
+    a = k[..., INDEX_MCP, :] - k[..., WRIST, :]
+    b = k[..., PINKY_MCP, :] - k[..., WRIST, :]
+    # a knuckle on the wrist would make u or v 0/0 = NaN (which no check below would catch)
+    short = []
+    for name, d in (("wrist->index-knuckle", a), ("wrist->pinky-knuckle", b)):
+        zero = torch.linalg.vector_norm(d, dim=-1) < MIN_PALM_LENGTH
+        if bool(zero.any()):
+            short.append(f"zero-length {name} at {_frames(zero)}")
+    if short:
+        raise ValueError(f"degenerate palm: {'; '.join(short)} (a knuckle within {MIN_PALM_LENGTH:g} m of the wrist)")
+    u, v = _unit(a), _unit(b)
     n = torch.linalg.cross(u, v, dim=-1)
     norm = torch.linalg.vector_norm(n, dim=-1, keepdim=True)
     if bool((norm < 1e-6).any()):
-        bad = torch.nonzero(norm[..., 0] < 1e-6)[0].tolist()
-        raise ValueError(f"degenerate palm at frame {bad}: wrist, index and pinky knuckles are collinear or coincide")
+        raise ValueError(f"degenerate palm at {_frames(norm[..., 0] < 1e-6)}: wrist, index and pinky knuckles are collinear")
     r2 = n / norm
     r3 = torch.linalg.cross(u, r2, dim=-1)
     return _back(torch.stack([u, r2, r3], dim=-2), was_numpy)
@@ -174,7 +191,10 @@ def sixd_to_matrix(x):
 
 
 def encode(keypoints, spec: FeatureSpec = FeatureSpec()):
-    """Keypoints (..., 21, 3) -> features (..., spec.dim). See the module docstring."""
+    """Keypoints (..., 21, 3) -> features (..., spec.dim). See the module docstring.
+
+    Raises ValueError as :func:`palm_frame` does (non-finite keypoints, a knuckle on the wrist,
+    a collinear palm); pass only valid frames (dropped frames are NaN rows by convention)."""
     k, was_numpy = _to_torch(keypoints)
     _check_keypoints(k)
     R = palm_frame(k)
@@ -211,3 +231,21 @@ def decode(features, spec: FeatureSpec = FeatureSpec(), root=None):
 def _check_keypoints(k: torch.Tensor) -> None:
     if k.ndim < 2 or tuple(k.shape[-2:]) != (NUM_KEYPOINTS, 3):
         raise ValueError(f"expected keypoints of shape (..., 21, 3), got {tuple(k.shape)}")
+
+
+def _check_finite(k: torch.Tensor) -> None:
+    """Reject NaN/inf keypoints: they would give NaN features silently. Dropped (masked) frames
+    are NaN rows by convention; callers encode only the valid frames (see ``states.clip_states``)."""
+    bad = ~torch.isfinite(k).flatten(-2).all(dim=-1)
+    if bool(bad.any()):
+        raise ValueError(f"non-finite keypoints at {_frames(bad)}; encode only the valid frames")
+
+
+def _frames(bad: torch.Tensor, limit: int = 8) -> str:
+    """'frame [1, 3]' for a (...,) bool mask over the batch: indices (tuples past 1-D), at most ``limit``."""
+    if bad.ndim == 0:
+        return "the (single) frame"
+    idx = torch.nonzero(bad).tolist()
+    shown = [i[0] if len(i) == 1 else tuple(i) for i in idx[:limit]]
+    more = f" and {len(idx) - limit} more" if len(idx) > limit else ""
+    return f"frame{'s' if len(idx) > 1 else ''} {shown}{more}"

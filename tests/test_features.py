@@ -132,3 +132,68 @@ def test_inverts_the_generators_ground_truth(gesture):
     turn = np.rad2deg(f[-1, :3] - f[0, :3])
     assert abs(turn[0] - clip.provenance["roll_deg"]) < 8
     assert abs(turn[2] - clip.provenance["yaw_deg"]) < 8
+
+
+@pytest.mark.parametrize("knuckle,name", [(5, "wrist->index-knuckle"), (17, "wrist->pinky-knuckle")])
+@pytest.mark.parametrize("offset", [0.0, 1e-10])
+@pytest.mark.parametrize("fn", [F.palm_frame, F.encode], ids=["palm_frame", "encode"])
+def test_knuckle_on_the_wrist_is_a_clear_error_not_nan(rng, knuckle, name, offset, fn):
+    k = random_hand(rng, (5,))
+    k[[1, 3], knuckle] = k[[1, 3], 0] + offset  # within 1e-9 m of the wrist in frames 1 and 3
+    with pytest.raises(ValueError, match=rf"zero-length {name} .*frames? \[1, 3\]"):
+        fn(k)
+    with pytest.raises(ValueError, match=rf"zero-length {name}"):
+        fn(torch.tensor(k))  # torch input too
+    with pytest.raises(ValueError, match=rf"zero-length {name}"):
+        fn(k[1])  # a single frame
+
+
+def test_both_knuckles_on_the_wrist_names_both(rng):
+    k = random_hand(rng, (4,))
+    k[0, 5] = k[0, 0]
+    k[2, 17] = k[2, 0]
+    with pytest.raises(ValueError) as err:
+        F.encode(k)
+    msg = str(err.value)
+    assert "wrist->index-knuckle at frame [0]" in msg and "wrist->pinky-knuckle at frame [2]" in msg
+
+
+def test_a_short_but_real_palm_still_encodes(rng):
+    # knuckles 1e-6 m from the wrist (a tiny hand) are fine: only ~1e-9 m counts as zero
+    k = random_hand(rng, (3,)) * 1e-5
+    f = F.encode(k)
+    assert np.isfinite(f).all()
+    assert np.abs(F.decode(f, root=k[:, 0]) - k).max() < 1e-12
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+@pytest.mark.parametrize("fn", [F.palm_frame, F.encode], ids=["palm_frame", "encode"])
+def test_non_finite_keypoints_are_rejected(rng, bad, fn):
+    k = random_hand(rng, (2, 4))
+    k[1, 2, 8, 0] = bad  # a fingertip only: the palm is fine but the features would be NaN
+    with pytest.raises(ValueError, match=r"non-finite keypoints at frame \[\(1, 2\)\]"):
+        fn(k)
+
+
+def test_clip_states_still_gives_nan_rows_for_dropped_frames():
+    from smashg_torch.data.synthetic import make_clip
+    from smashg_torch.states import clip_states
+
+    clip = make_clip("ok", np.random.default_rng(0))
+    clip.mask[[2, 5]] = False
+    clip.keypoints[[2, 5]] = np.nan  # dropped frames are stored as NaN
+    clip.validate()
+    s = clip_states(clip, F.FeatureSpec())
+    assert np.isnan(s[[2, 5]]).all()
+    assert np.isfinite(s[clip.mask]).all()
+    np.testing.assert_allclose(s[clip.mask], F.encode(clip.keypoints[clip.mask]), atol=0)
+
+
+def test_the_studys_unturned_fist_is_rolled_not_at_zero():
+    # the docstring's claim: the reference puts wrist->index-knuckle straight up, which an
+    # upright fist does not, so the generator's unturned fist has about -17 deg of roll
+    from smashg_torch.data.synthetic import HandShape, fist_pose, pose_keypoints
+
+    shape = HandShape.default()
+    roll, tilt, yaw = np.rad2deg(F.encode(pose_keypoints(fist_pose(shape), shape))[:3])
+    assert -20 < roll < -14 and abs(tilt) < 5 and abs(yaw) < 5
