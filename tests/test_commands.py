@@ -68,6 +68,28 @@ def test_train_on_generic_state_trajectories(tmp_path):
     assert meta["dim"] == 4 and meta["feature_spec"] is None
 
 
+def no_motion_errors(root, holdout):
+    """Per gesture, the errors (mm, wrist-centred, as in evaluation.clip_metrics) of standing
+    still on the held-out clips: the current measured frame as the next one, against the clean
+    next frame, and the first valid frame as the final pose."""
+    from smashg_torch.data import load_dataset
+    from smashg_torch.states import split_holdout
+
+    dataset = load_dataset(root)
+    rows = {}
+    for i in split_holdout(dataset, holdout)[1]:
+        clip = dataset.clips[i]
+        k = 1000.0 * (clip.keypoints - clip.keypoints[:, :1])
+        clean = 1000.0 * (clip.extra["keypoints_clean"] - clip.extra["keypoints_clean"][:, :1])
+        pair = clip.mask[:-1] & clip.mask[1:]
+        valid = np.flatnonzero(clip.mask)
+        rows.setdefault(clip.label, []).append({
+            "one_step_clean": np.linalg.norm(k[:-1][pair] - clean[1:][pair], axis=-1).mean(),
+            "final": np.linalg.norm(k[valid[-1]] - k[valid[0]], axis=-1).mean(),
+        })
+    return {g: {key: float(np.mean([r[key] for r in clips])) for key in clips[0]} for g, clips in rows.items()}
+
+
 def test_demo_end_to_end(small_data, tmp_path):
     out = tmp_path / "demo"
     r = run(["smashg_torch.demo", "--out", str(out), "--data", str(small_data), "--holdout", "1", "--n-synth", "3",
@@ -75,10 +97,14 @@ def test_demo_end_to_end(small_data, tmp_path):
     assert r.returncode == 0, r.stderr
     metrics = json.loads((out / "metrics.json").read_text())
     assert set(metrics["per_gesture"]) == {"paper", "scissors", "thumbs_up", "ok", "call_me", "lets_drink"}
-    for m in metrics["per_gesture"].values():
-        # the learned model beats standing still on held-out clips, measured against the truth
-        assert m["one_step_clean"] < m["noise_floor"] + 2.0
-        assert np.isfinite(m["rollout"]) and m["final"] > 0
+    static = no_motion_errors(small_data, holdout=1)
+    for g, m in metrics["per_gesture"].items():
+        # the learned model beats standing still on the held-out clip, with no slack: one step
+        # ahead against the measured next frame and against the noise-free truth ...
+        assert m["one_step"] < m["one_step_static"], g
+        assert m["one_step_clean"] < static[g]["one_step_clean"], g
+        # ... and its whole rollout ends nearer the true last pose than the first frame is
+        assert np.isfinite(m["rollout"]) and 0 < m["final"] < static[g]["final"], g
     for name in ["fig3_vector_fields.png", "fig4_synthesis_ok.png", "fig5_speeds_ok.png", "end_poses.png", "summary.md"]:
         assert (out / name).stat().st_size > 1000, name
     assert "| **mean** |" in (out / "summary.md").read_text()
