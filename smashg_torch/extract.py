@@ -26,10 +26,12 @@ Each clip is written in the dataset format (:mod:`smashg_torch.data.dataset`):
 Handedness: the hand is decided once per clip from the presence-weighted mean handedness
 score (MediaPipe's label assumes a mirrored selfie view: pass ``--mirrored-input`` for such
 video; ``--handedness left|right`` overrides the vote). Right hands are mirrored into the
-left-hand convention (world x -> -x, image x -> width - x, as if the video were flipped), so
-one gesture model serves both hands; the clip's ``handedness`` is then ``left`` and the
-provenance records ``original_handedness`` and ``mirrored``. ``--no-mirror`` keeps them as
-they are.
+left-hand convention (world x -> -x, as if the video were flipped), so one gesture model
+serves both hands; the clip's ``handedness`` is then ``left`` and the provenance records
+``original_handedness``, ``mirrored`` and ``mirrored_arrays`` (``["keypoints"]``). Only the
+world keypoints are mirrored: ``image_keypoints`` (and the per-frame ``handedness_score``)
+stay as the estimator saw the source, so they overlay the original video. ``--no-mirror``
+keeps right hands as they are.
 
 Gaps: leading and trailing frames without a hand are trimmed; inner gaps of at most
 ``--max-gap`` frames (sampled frames, after ``--every``) are filled by linear interpolation
@@ -66,7 +68,7 @@ from .layout import NUM_KEYPOINTS
 from .pose import remote as _remote  # noqa: F401  (registers the 'remote' backend)
 from .pose.backend import available_backends, create_backend
 from .pose.filters import DEFAULT_BETA, DEFAULT_D_CUTOFF, DEFAULT_MIN_CUTOFF, filter_keypoints, runs
-from .pose.result import HandResult, mirror_hand, physical_handedness
+from .pose.result import HandResult, mirror_landmarks, physical_handedness
 
 VIDEO_EXTS = {".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg", ".wmv", ".flv", ".ogv"}
 IMAGE_EXTS = {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm"}
@@ -258,9 +260,9 @@ def build_clips(source: Source, results: list[HandResult | None], frame_index: l
     if not detected.any():
         raise ExtractError(f"{source.path}: no hand found in any of its {n} frames")
     physical, score = decide_handedness(results, options)
+    # only what the dynamics use (the world keypoints) is mirrored; the image landmarks stay in
+    # the source's pixels, as seen in the video, so overlays on it land on the hand
     mirrored = options.mirror and physical == "right"
-    if mirrored:
-        results = [mirror_hand(r) if r is not None else None for r in results]
 
     world = np.full((n, NUM_KEYPOINTS, 3), np.nan)
     image = np.full((n, NUM_KEYPOINTS, 3), np.nan)
@@ -268,7 +270,8 @@ def build_clips(source: Source, results: list[HandResult | None], frame_index: l
     hand_score = np.full(n, np.nan, np.float32)
     for k, r in enumerate(results):
         if r is not None:
-            world[k], image[k], presence[k], hand_score[k] = r.world_landmarks, r.image_landmarks, r.presence, r.handedness
+            world[k] = mirror_landmarks(r.world_landmarks) if mirrored else r.world_landmarks
+            image[k], presence[k], hand_score[k] = r.image_landmarks, r.presence, r.handedness
     frame_index = np.asarray(frame_index, dtype=np.int64)
 
     first, last = np.flatnonzero(detected)[[0, -1]]
@@ -304,6 +307,7 @@ def build_clips(source: Source, results: list[HandResult | None], frame_index: l
         "source": str(source.path), "source_kind": source.kind, "source_fps": source_fps, "every": options.every,
         "source_sampled_frames": n, "source_detected_frames": int(detected.sum()),
         "original_handedness": physical, "handedness_score_mean": score, "mirrored": mirrored,
+        "mirrored_arrays": ["keypoints"] if mirrored else [], "image_keypoints_frame": "source pixels, never mirrored",
         "mirrored_input": options.mirrored_input, "handedness_decided_by": "vote" if options.handedness == "auto" else "option",
         "max_gap": options.max_gap, "long_gaps": long_gaps, "long_gap_policy": options.long_gaps,
         "filter": {"name": "one-euro", "min_cutoff": options.min_cutoff, "beta_per_metre": options.beta,

@@ -143,14 +143,25 @@ def test_right_hand_is_mirrored_into_the_left_convention(videos, moving_clip, tm
     p = c.provenance
     assert p["original_handedness"] == "right" and p["mirrored"] and c.handedness == "left"
     assert p["handedness_score_mean"] < 0.5 < moving_clip.provenance["handedness_score_mean"]
-    # mirrored back, the flipped video's hand is the original one
+    # only what the dynamics use is mirrored, and the provenance says so
+    assert p["mirrored_arrays"] == ["keypoints"] and moving_clip.provenance["mirrored_arrays"] == []
+    # mirrored back, the flipped video's hand (world keypoints) is the original one
     m = moving_clip
     both = c.mask & m.mask
     assert both.sum() >= 0.9 * N_FRAMES
     dist = np.linalg.norm(c.keypoints[both] - m.keypoints[both], axis=-1)
     assert dist.mean() < 0.01, dist.mean()
-    px = np.linalg.norm(c.extra["image_keypoints"][both, :, :2] - m.extra["image_keypoints"][both, :, :2], axis=-1)
-    assert np.median(px) < 8.0, np.median(px)  # unmirrored it would be hundreds of pixels
+    # ... but the image landmarks stay where the hand is in the flipped video, so overlays on
+    # it land on the hand: x' = W - x of the unflipped video's estimate, y unchanged
+    width = p["image_size"][0]
+    flipped = np.stack([width - m.extra["image_keypoints"][..., 0], m.extra["image_keypoints"][..., 1]], axis=-1)
+    px = np.linalg.norm(c.extra["image_keypoints"][both, :, :2] - flipped[both], axis=-1)
+    assert np.median(px) < 8.0, np.median(px)  # measured 4.2 px (MediaPipe is not exactly flip-equivariant)
+    unflipped = np.linalg.norm(c.extra["image_keypoints"][both, :, :2] - m.extra["image_keypoints"][both, :, :2], axis=-1)
+    assert np.median(unflipped) > 50.0, np.median(unflipped)  # mirrored they would sit on the unflipped hand (205 px off)
+    # and MediaPipe's per-frame score is kept as it said it, like the mean
+    detected = c.mask & ~c.extra["interpolated"]
+    assert np.nanmean(c.extra["handedness_score"][detected]) == pytest.approx(p["handedness_score_mean"], abs=0.05)
     # --no-mirror keeps it a right hand
     extract(videos["flipped"], "--out", tmp_path / "n", "--label", "ok", "--no-mirror", "--every", "8", "--backend", "mediapipe-lite",
             "--handedness", "right")
