@@ -17,9 +17,10 @@ study's map (delta = 1) with:
 Threads: ``--threads`` (default 1) for torch, onnxruntime and BLAS alike; on a shared 2-vCPU
 machine OpenMP with 2 threads can be many times slower than 1 thread and erratic.
 
-Times are the best of ``--repeats`` after one warm-up run; export and session creation are not
-timed. Deviations: Euler rows against (b), RK4 rows against torch RK4 in float64 (RK4 is a
-different, more accurate integrator of the same field, so it is not compared with the map).
+Every method, the study's loop included, gets the same timing: one warm-up run, then the best
+of ``--repeats`` runs; export and session creation are not timed. Deviations: Euler rows
+against (b), RK4 rows against torch RK4 in float64 (RK4 is a different, more accurate
+integrator of the same field, so it is not compared with the map).
 """
 from __future__ import annotations
 
@@ -113,9 +114,7 @@ def main(argv=None):
 
     rows = []
     n_loop = min(S, args.loop_starts)
-    t0 = time.perf_counter()
-    traj_loop = study_loop(est, z0[:n_loop], T, dyn.target == "residual")
-    t_loop = time.perf_counter() - t0
+    t_loop, traj_loop = best_time(lambda: study_loop(est, z0[:n_loop], T, dyn.target == "residual"), args.repeats)
     t_a = t_loop * S / n_loop
     t_b, ref_map = best_time(lambda: rollout(model, z0, T, 1.0), args.repeats)
     ref_rk4 = torch_run(field64, "rk4")()
@@ -139,7 +138,7 @@ def main(argv=None):
     rows.append(("(d) onnxruntime unrolled euler graph float64", t, np.abs(out - ref_map).max(), "(b)"))
 
     print(f"\n{S} starts x {T} steps, D={model.dim}, {len(dyn.X_fit)} kernel centres; threads: "
-          f"{args.threads or 'library defaults'} (torch {torch.get_num_threads()}); best of {args.repeats} (loop: 1 run)\n")
+          f"{args.threads or 'library defaults'} (torch {torch.get_num_threads()}); one warm-up, then best of {args.repeats}, for every method\n")
     print("| method | total s | ms per step | speed-up vs (a) | max abs dev | vs |")
     print("|---|---:|---:|---:|---:|---|")
     for name, t, dev, ref in rows:
