@@ -101,3 +101,21 @@ def test_synthesis_with_a_solver(rng, solver):
     else:  # a different integrator of the same field: close, not equal
         assert 0 < np.abs(b.z - a.z).max() < 0.5
     assert b.to_dataset().clips[0].provenance["solver"] == solver
+
+
+@pytest.mark.parametrize("gesture", ["ok", "call_me"])
+def test_encode_of_every_synthesised_hand_equals_its_features(gesture):
+    # the synthesised keypoints are the decoded states: encoding them back must give the
+    # states again, with the default start noise too (noise must not move features that no
+    # hand can have, such as the index knuckle off the palm frame's x axis)
+    from smashg_torch.data.synthetic import generate_dataset
+    from smashg_torch.features import FeatureSpec, encode
+
+    ds = generate_dataset(n_clips=3, seed=2, gestures=(gesture,))
+    model = fit_models(ds, [gesture], "krr", spec=FeatureSpec())[gesture]
+    syn = synthesize(model, ds.by_label(gesture), n=4, steps=10, seed=3)
+    assert syn.sigma == 0.1 and syn.keypoints.shape == (4, 11, 21, 3)
+    back = encode(syn.keypoints, FeatureSpec(**model.feature_spec))
+    dev = np.abs(back - syn.states).max(axis=(0, 1))
+    names = FeatureSpec(**model.feature_spec).names()
+    assert dev.max() < 1e-6, {names[i]: float(dev[i]) for i in np.flatnonzero(dev >= 1e-6)}
