@@ -35,7 +35,9 @@ Output, ``POSES.npz`` (written atomically): ``global_orient`` (T, 3) and ``hand_
 axis-angle (the model's convention; MANO with ``flat_hand_mean``), ``betas`` (10,),
 ``scale`` (T,), ``transl`` (T, 3) metres, ``residual`` (T,) metres (NaN where not fitted),
 ``mask`` (T,) frames that had valid input, ``target_keypoints`` (T, 21, 3) and ``meta`` (JSON:
-hand model, side, mano_dir, source, settings, the frames left out). A bad input (missing
+hand model, side, mano_dir, source, settings, the frames left out). In memory,
+:func:`fit_keypoints` also returns ``clipped_deg`` (T,): how far each frame's angles lay
+outside the joint limits before they were clipped (a validity measure; not saved). A bad input (missing
 file, bad MANO file, unknown hand model, no valid frame) prints one ``error:`` line, exits
 with status 2 and writes nothing.
 """
@@ -472,6 +474,8 @@ def fit_keypoints(keypoints, mask=None, hand: str | HandModel = "builtin", *, ma
     scale[idx], transl[idx] = out["scale"].double().cpu().numpy(), out["transl"].double().cpu().numpy()
     residual = np.full(T, np.nan)
     residual[idx] = out["residual"].double().cpu().numpy()
+    clipped_deg = np.full(T, np.nan)
+    clipped_deg[idx] = np.rad2deg(out["clipped"].double().cpu().numpy())
     if len(idx) < T:
         global_orient = _interpolate_rotations(global_orient, valid)
         angle_all = _interpolate(angle_all, valid)
@@ -507,6 +511,7 @@ def fit_keypoints(keypoints, mask=None, hand: str | HandModel = "builtin", *, ma
         "scale": scale,
         "transl": transl,
         "residual": residual,
+        "clipped_deg": clipped_deg,
         "mask": valid,
         "target_keypoints": kp,
         "meta": json.dumps(meta),

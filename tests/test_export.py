@@ -192,7 +192,7 @@ def test_missing_checkpoint_is_one_clear_line(tmp_path):
 
 @pytest.mark.filterwarnings("ignore::UserWarning")
 @pytest.mark.parametrize("args,message", [
-    (["--gesture", "ok", "--model", "kr"], "(models: gp, krr, node, rff)"),
+    (["--gesture", "ok", "--model", "kr"], "gp, krr, node, rff)"),
     (["--gesture", "ok", "--rollout-steps", "0"], "steps must be an integer >= 1"),
     (["--gesture", "ok", "--rollout-steps", "3", "--delta", "-1"], "delta must be positive"),
     (["--gesture", "ok", "--opset", "3"], "ONNX export failed (opset 3)"),

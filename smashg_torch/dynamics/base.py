@@ -21,7 +21,7 @@ from ..fileio import atomic_write, read_npz
 MODEL_REGISTRY: dict[str, type] = {}
 #: models shipped with the package; each lives in ``smashg_torch/dynamics/<name>.py`` and is
 #: imported on first use (so gpytorch is only loaded when a GP is asked for)
-BUILTIN_MODELS = ("krr", "rff", "gp", "node")
+BUILTIN_MODELS = ("krr", "rff", "gp", "node", "eflow")
 CHECKPOINT_FORMAT = "smashg-dynamics"
 
 
@@ -48,25 +48,92 @@ def model_class(name: str) -> type:
     return MODEL_REGISTRY[name]
 
 
+#: how a feature that does not vary in the fitting frames is treated (Standardizer.fit)
+CONSTANT_MODES = ("fix", "sklearn")
+#: a feature whose spread is below this fraction of the largest feature's spread is constant
+#: (the palm frame's three zero components come out at ~1e-18 of the others)
+CONSTANT_TOL = 1e-9
+
+
 @dataclass
 class Standardizer:
-    """Per-feature affine map to zero mean, unit variance: ``z = (x - mean) / scale``."""
+    """Per-feature affine map to zero mean, unit variance: ``z = (x - mean) / scale``.
+
+    ``fixed`` (D,) marks features that are constant in the data the map was fitted on (in
+    the hand features: the index knuckle's y and z and the pinky knuckle's y in the palm
+    frame, zero by construction). They are not part of the learned state: :meth:`transform`
+    puts 0 there, :meth:`inverse` returns their constant value whatever ``z`` holds, so
+    neither start noise nor a model's field can move them (a model's field is also masked
+    to 0 there, see :meth:`GestureModel.field`). ``free`` is the complement.
+    """
 
     mean: np.ndarray
     scale: np.ndarray
+    fixed: np.ndarray | None = None
+
+    def __post_init__(self):
+        self.mean = np.asarray(self.mean, dtype=np.float64)
+        self.scale = np.asarray(self.scale, dtype=np.float64)
+        self.fixed = np.zeros(self.mean.shape, bool) if self.fixed is None else np.asarray(self.fixed, dtype=bool)
 
     @classmethod
-    def fit(cls, X: np.ndarray) -> "Standardizer":
-        """X: (N, D) finite rows. Constant features get scale 1 (as scikit-learn does)."""
+    def fit(cls, X: np.ndarray, constant: str = "fix") -> "Standardizer":
+        """X: (N, D) finite rows.
+
+        ``constant="fix"`` (default): features whose spread is below ``CONSTANT_TOL`` of the
+        largest are held at their mean (``fixed``), with scale 1. ``constant="sklearn"``:
+        exactly scikit-learn's ``StandardScaler`` (what the study's code used): a feature that
+        is constant up to rounding keeps its tiny spread as its scale, and only an exactly
+        constant one gets scale 1; nothing is fixed.
+        """
+        X = np.asarray(X, dtype=np.float64)
+        if X.ndim != 2 or not len(X):
+            raise SmashgError(f"cannot fit a standardiser on an array of shape {X.shape}; need (N, D) with N >= 1")
+        if constant == "sklearn":
+            from sklearn.preprocessing import StandardScaler
+
+            sc = StandardScaler().fit(X)
+            return cls(mean=sc.mean_.copy(), scale=sc.scale_.copy())
+        if constant != "fix":
+            raise ConfigError(f"unknown standardiser constant mode {constant!r}; choose one of {', '.join(CONSTANT_MODES)}")
         scale = X.std(axis=0)
-        scale[scale < 1e-12] = 1.0
-        return cls(mean=X.mean(axis=0), scale=scale)
+        fixed = scale <= CONSTANT_TOL * max(float(scale.max()), 1e-300)
+        scale[fixed] = 1.0
+        return cls(mean=X.mean(axis=0), scale=scale, fixed=fixed)
+
+    @property
+    def dim(self) -> int:
+        return int(self.mean.shape[0])
+
+    @property
+    def free(self) -> np.ndarray:
+        """(D,) bool: the features the dynamics and the noise may move."""
+        return ~self.fixed
 
     def transform(self, X):
-        return (X - self.mean) / self.scale
+        Z = (X - self.mean) / self.scale
+        if self.fixed.any():
+            Z = np.array(Z, dtype=np.float64, copy=True)
+            Z[..., self.fixed] = np.where(np.isnan(Z[..., self.fixed]), np.nan, 0.0)
+        return Z
 
     def inverse(self, Z):
-        return Z * self.scale + self.mean
+        X = Z * self.scale + self.mean
+        if self.fixed.any():
+            X = np.array(X, dtype=np.float64, copy=True)
+            X[..., self.fixed] = np.where(np.isnan(X[..., self.fixed]), np.nan, self.mean[self.fixed])
+        return X
+
+    def pin(self, Z):
+        """``Z`` with the fixed features set to 0 (where they belong in standardised units)."""
+        if not self.fixed.any():
+            return Z
+        Z = np.array(Z, dtype=np.float64, copy=True)
+        Z[..., self.fixed] = 0.0
+        return Z
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {"mean": self.mean, "scale": self.scale, "fixed": self.fixed}
 
 
 def transition_pairs(trajectories: Iterable[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
@@ -163,17 +230,21 @@ class GestureModel:
 
     @property
     def dim(self) -> int:
-        return int(self.standardizer.mean.shape[0])
+        return self.standardizer.dim
 
     def f(self, Z: np.ndarray) -> np.ndarray:
-        return self.dynamics.f(Z)
+        """(N, D) -> (N, D) residuals; 0 on the standardiser's fixed features."""
+        out = self.dynamics.f(Z)
+        if self.standardizer.fixed.any():
+            out = out * self.standardizer.free
+        return out
 
     def step(self, Z: np.ndarray, delta: float = 1.0) -> np.ndarray:
         """One step of length ``delta`` with the model's own integrator, in standardised units:
         the map ``Z + delta f(Z)`` for models of the map, one RK4 step for an ODE trained
         through RK4, and so on. Z: (N, D)."""
         if self.dynamics.solver == "euler":
-            return Z + delta * self.dynamics.f(Z)
+            return Z + delta * self.f(Z)
         import torch
 
         from .field import integrate
@@ -184,7 +255,12 @@ class GestureModel:
     def field(self):
         """The vector field ``dz/dt = f(z)`` as a torch module (cached)."""
         if getattr(self, "_field", None) is None:
-            self._field = self.dynamics.field()
+            field = self.dynamics.field()
+            if self.standardizer.fixed.any():
+                from .field import MaskedField
+
+                field = MaskedField(field, self.standardizer.free)
+            self._field = field
         return self._field
 
     def save(self, folder: str | os.PathLike) -> Path:
@@ -195,6 +271,7 @@ class GestureModel:
         arrays = {f"dyn.{k}": v for k, v in self.dynamics.arrays().items()}
         arrays["std.mean"] = self.standardizer.mean
         arrays["std.scale"] = self.standardizer.scale
+        arrays["std.fixed"] = self.standardizer.fixed
         meta = {
             "format": CHECKPOINT_FORMAT,
             "version": 1,
@@ -226,5 +303,5 @@ def load_model(folder: str | os.PathLike) -> GestureModel:
     arrays = read_npz(arr_path, "model arrays", SmashgError)
     dyn = cls(**meta["params"])
     dyn.set_arrays({k[4:]: v for k, v in arrays.items() if k.startswith("dyn.")})
-    std = Standardizer(mean=arrays["std.mean"], scale=arrays["std.scale"])
+    std = Standardizer(mean=arrays["std.mean"], scale=arrays["std.scale"], fixed=arrays.get("std.fixed"))
     return GestureModel(dyn, std, meta["gesture"], meta.get("feature_spec"), meta.get("info", {}))

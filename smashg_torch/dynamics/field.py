@@ -69,3 +69,23 @@ def integrate(
     else:
         out = odeint(field, z0, t, method=solver, rtol=rtol, atol=atol)
     return out.transpose(0, 1)  # odeint is time-first
+
+
+class MaskedField(VectorField):
+    """``inner``'s field with the velocity of the ``fixed`` dimensions held at exactly 0.
+
+    Used for the features the standardiser holds constant (see
+    :class:`~smashg_torch.dynamics.base.Standardizer`): whatever a model learnt there, no
+    integrator can move them. Only a multiplication, so it exports to ONNX like its inner field.
+    """
+
+    def __init__(self, inner: VectorField, free: np.ndarray):
+        super().__init__()
+        self.inner = inner
+        ref = next(iter(list(inner.parameters()) + list(inner.buffers())), None)
+        dtype = ref.dtype if ref is not None else torch.float64
+        self.register_buffer("free_mask", torch.as_tensor(np.asarray(free, dtype=np.float64), dtype=dtype))
+        self.dim = int(inner.dim)
+
+    def f(self, z: torch.Tensor) -> torch.Tensor:
+        return self.inner.f(z) * self.free_mask.to(z.dtype)
