@@ -52,7 +52,6 @@ from .dynamics import SOLVERS, VectorField
 from .errors import ConfigError, SmashgError
 from .rollout import (Parser, add_common_args, check_model_name, check_out, check_positive, check_solver, check_starts,
                       command_line, load_setup, max_abs, staged_output, start_states, write_json)
-from .training import normalize_label
 
 DEFAULT_DELTAS = (0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 2.5, 3.0)
 DEFAULT_SOLVERS = ("euler", "midpoint", "rk4")
@@ -328,10 +327,12 @@ def run(args, argv=None) -> Comparison:
         check_positive(name.replace("_", "-"), getattr(args, name))
     if not 0 <= args.plot_start < args.n:
         raise ConfigError(f"plot-start must be in 0 .. {args.n - 1}, got {args.plot_start}")
-    out = Path(args.out) if args.out else Path("runs") / "compare" / f"{normalize_label(args.gesture)}_{args.model}"
-    check_out(out, "compare.json")
+    if args.out:
+        check_out(Path(args.out), "compare.json")
 
     setup = load_setup(args.gesture, args.model, args.checkpoints, args.data)
+    out = Path(args.out) if args.out else Path("runs") / "compare" / f"{setup.gesture}_{args.model}"
+    check_out(out, "compare.json")
     z0 = start_states(setup, args.n, args.sigma, args.seed)
     train_z = setup.standardised(setup.starts)
     train_max = max_abs(np.concatenate(train_z))

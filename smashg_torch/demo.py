@@ -56,14 +56,18 @@ def parse_args(argv=None):
 
 def render_list(choice: str, dataset) -> list[str]:
     """The gestures to render: 'all', 'none' or a comma-separated list (hand datasets only)."""
-    from .training import normalize_label
+    from .labels import matching_labels, resolve_label
 
     if choice == "none" or dataset.kind != "hand":
         return []
     if choice == "all":
         return list(dataset.labels)
-    names = [normalize_label(x) for x in choice.split(",") if x.strip()]
-    unknown = [n for n in names if n not in dataset.labels]
+    names, unknown = [], []
+    for x in (x.strip() for x in choice.split(",") if x.strip()):
+        if matching_labels(x, dataset.labels):
+            names.append(resolve_label(x, dataset.labels, allow_all=False))  # the label's own spelling; ambiguous -> error
+        else:
+            unknown.append(x)
     if unknown:
         raise SmashgError(f"--render: unknown gesture(s) {', '.join(unknown)}; this dataset has: {', '.join(dataset.labels)}")
     return names
@@ -89,6 +93,31 @@ def render_gestures(out: Path, gestures: list[str], real: dict, synth: dict, fps
         name = renderer.backend
     return {"videos": [str(v) for v in videos], "backend": name, "frames": frames,
             "fit_ms_per_frame": 1000 * fit_s / max(frames, 1), "render_fps": frames / max(render_s, 1e-9)}
+
+
+def synthesis_checks(dataset, models, syn, train_idx) -> dict:
+    """Is every synthesis a hand, and its gesture? Hand validity of the real start clips and
+    of the syntheses (:mod:`smashg_torch.analysis.validity`), and the share of syntheses the
+    recogniser assigns to the gesture they were made for."""
+    from .analysis import validity as V
+    from .data.dataset import Clip
+
+    starts, per_gesture, hits = [], {}, []
+    gesture_models = {g: models[g] for g in dataset.labels}
+    kps, zs, ms, refs = [], [], [], []
+    for g in dataset.labels:
+        clips = [dataset.clips[i] for i in train_idx if dataset.clips[i].label == g]
+        starts += clips
+        by_name = {c.name: c.keypoints[c.mask] for c in clips}
+        per_gesture[g] = V.synthesis_validity(syn[g], models[g], clips)
+        for i, kp in enumerate(syn[g].keypoints):
+            kps.append(kp), zs.append(syn[g].z[i]), ms.append(models[g]), refs.append(by_name[syn[g].starts[i]])
+            clip = Clip(f"{g}_syn_{i}", g, np.ones(len(kp), bool), keypoints=kp, fps=dataset.clips[0].fps)
+            hits.append(recognise(gesture_models, clip)[0] == g)
+    real = V.real_clips_validity(starts)
+    synth = V.validity_of(kps, ms, zs, refs=refs)
+    return {"real": real, "synthesis": synth, "compare": V.compare(synth, real),
+            "synthesis_recognised": float(np.mean(hits)), "per_gesture": per_gesture}
 
 
 def _stage(bar, text):
@@ -131,7 +160,8 @@ def run(args) -> dict:
     names = spec.names() if spec else [f"x{i}" for i in range(dataset.dim)]
     for g in dataset.labels:
         train_z = [z_all[i] for i in train_idx if dataset.clips[i].label == g]
-        figures.append(plots.plot_synthesis(models[g], syn[g].z, pca, frames_by_label, train_z, names, out / f"fig4_synthesis_{g}.png"))
+        figures.append(plots.plot_synthesis(models[g], syn[g].z, pca, frames_by_label, train_z, names, out / f"fig4_synthesis_{g}.png",
+                                            keypoints=syn[g].keypoints))
         z0 = train_z[0][first_valid(train_z[0])]
         top = int(np.argmax(np.nanstd(np.concatenate(train_z), axis=0)))
         figures.append(plots.plot_speeds(models[g], z0, pca, frames_by_label, out / f"fig5_speeds_{g}.png",
@@ -161,6 +191,7 @@ def run(args) -> dict:
     held_all = [dataset.clips[i] for i in test_idx]
     recog = [(c.label, recognise({g: models[g] for g in dataset.labels}, c)[0]) for c in held_all]
     accuracy = float(np.mean([a == b for a, b in recog])) if recog else float("nan")
+    validity = synthesis_checks(dataset, models, syn, train_idx) if spec is not None else None
 
     _stage(bar, f"rendering {2 * len(render)} videos" if render else "rendering skipped")
     rendering = None
@@ -182,6 +213,7 @@ def run(args) -> dict:
         "per_gesture": per_gesture,
         "mean": {k: float(np.mean([v[k] for v in per_gesture.values()])) for k in next(iter(per_gesture.values())) if k != "clips"} if per_gesture else {},
         "recognition": {"accuracy": accuracy, "clips": len(recog), "pairs": recog},
+        "validity": validity,
         "rendering": rendering,
         "wall_seconds": wall,
         "machine": f"{platform.machine()}, {platform.python_version()}",
@@ -207,6 +239,25 @@ def metrics_table(metrics: dict) -> str:
     for g, m in rows:
         lines.append(f"| {g} | " + " | ".join(f"{m[k]:.2f}" for k in keys) + " |")
     return "\n".join(lines)
+
+
+def validity_markdown(v: dict | None) -> str:
+    if not v:
+        return ""
+    from .analysis.validity import markdown_table
+
+    return f"""
+## Are the syntheses hands?
+
+Hand validity of the real clips the syntheses start from and of the syntheses (palm rigidity
+and bone-length change against the start clip, in mm; the hand mesh fitted by IK with a soft
+joint-limit penalty: mean violation, share of frames more than 10 deg outside, residual;
+largest `encode(decode(z))` mismatch in standardised units):
+
+{markdown_table({"real clips": v["real"], "syntheses": v["synthesis"]})}
+
+The recogniser assigns {100 * v["synthesis_recognised"]:.0f}% of the syntheses to the gesture they were made for.
+"""
 
 
 def summary_markdown(metrics: dict, figures: list[Path], out: Path) -> str:
@@ -238,7 +289,7 @@ at matching times; *final pose*: at the last frame; *DTW*: after dynamic time wa
 
 Recognition (each held-out clip assigned to the gesture model with the lowest one-step
 error): {r['accuracy'] * 100:.0f}% of {r['clips']} clips.
-
+{validity_markdown(metrics.get("validity"))}
 ## Figures
 
 {figs}

@@ -12,7 +12,7 @@ from .dynamics import GestureModel
 from .errors import SmashgError
 from .features import FeatureSpec
 from .states import clip_states, states_to_keypoints
-from .synthesis import first_valid, rollout
+from .synthesis import Synthesis, first_valid, rollout
 
 
 def dtw_distance(a: np.ndarray, b: np.ndarray) -> float:
@@ -55,8 +55,46 @@ class _Frames:
         return np.linalg.norm(a - b, axis=-1).mean(axis=-1)
 
 
-def clip_metrics(model: GestureModel, clip: Clip) -> dict[str, float]:
+def first_frame_rollout(model: GestureModel, clip: Clip) -> tuple[int, np.ndarray]:
+    """``(t0, z)``: the clip's first valid frame ``t0`` and the study's map rolled out from it,
+    as many steps as the clip has after it -- ``z`` (T - t0, D) standardised, ``z[0]`` the
+    true frame -- the rollout that :func:`clip_metrics` scores."""
+    spec = FeatureSpec(**model.feature_spec) if model.feature_spec else None
+    z = model.standardizer.transform(clip_states(clip, spec))
+    t0 = first_valid(z)
+    traj = rollout(model, z[t0][None], steps=len(z) - 1 - t0)[0] if len(z) - 1 > t0 else z[t0][None]
+    return t0, traj
+
+
+def rollout_clip(model: GestureModel, clip: Clip, t0: int, traj: np.ndarray, model_name: str = "",
+                 provenance: dict | None = None) -> Clip:
+    """The rollout ``traj`` of :func:`first_frame_rollout` as a clip of the dataset format, as
+    :meth:`Synthesis.to_dataset` makes them (keypoints with the held-out clip's wrist at ``t0``,
+    ``features`` and ``states_std``; or ``states``), named and labelled as ``clip``; frames that
+    are not finite (a diverged rollout) are masked invalid. ``provenance`` is added to its own."""
+    spec = FeatureSpec(**model.feature_spec) if model.feature_spec else None
+    with np.errstate(all="ignore"):
+        raw = model.standardizer.inverse(traj)
+        keypoints = None
+        if spec is not None:
+            root = None if spec.include_root else np.broadcast_to(clip.keypoints[t0, 0], raw.shape[:1] + (3,))
+            keypoints = states_to_keypoints(raw, spec, root=root)[None]
+    syn = Synthesis(traj[None], raw[None], keypoints, [clip.name], clip.label, delta=1.0, sigma=0.0, seed=0, solver="map")
+    out = syn.to_dataset(fps=clip.fps, model_name=model_name).clips[0]
+    out.name = clip.name
+    if spec is not None:
+        out.handedness = clip.handedness
+    ok = np.isfinite(out.data.reshape(len(out), -1)).all(axis=1) & np.isfinite(raw).all(axis=1)
+    out.mask = ok & out.mask
+    out.provenance.update({"source": "evaluate", "held_out_clip": clip.name, "start_frame": int(t0),
+                           "steps": int(len(traj) - 1), **dict(provenance or {})})
+    return out
+
+
+def clip_metrics(model: GestureModel, clip: Clip, rollout_from: tuple[int, np.ndarray] | None = None) -> dict[str, float]:
     """One-step and full-rollout errors of ``model`` on one clip (typically held out).
+
+    ``rollout_from``: the ``(t0, z)`` of :func:`first_frame_rollout`, if already computed.
 
     - ``one_step``: mean error of ``z + f(z)`` against the next frame over valid pairs, and
       ``one_step_static`` the same for predicting no motion (a floor to beat);
@@ -75,8 +113,7 @@ def clip_metrics(model: GestureModel, clip: Clip) -> dict[str, float]:
     x, y = z[:-1][pair], z[1:][pair]
     pred = model.step(x)
     fy = frames(y)
-    t0 = first_valid(z)
-    traj = rollout(model, z[t0][None], steps=len(z) - 1 - t0)[0] if len(z) - 1 > t0 else z[t0][None]
+    t0, traj = rollout_from if rollout_from is not None else first_frame_rollout(model, clip)
     valid = np.flatnonzero(ok[t0:])
     truth, sim = frames(z[t0:][valid]), frames(traj[valid])
     per_frame = frames.error(sim, truth)

@@ -386,10 +386,16 @@ def parse_args(argv=None):
 @user_errors
 def main(argv=None) -> None:
     from .dynamics import BUILTIN_MODELS, MODEL_REGISTRY
-    from .training import normalize_label
+    from .labels import matching_labels
 
     args = parse_args(argv)
-    gesture = normalize_label(args.gesture)
+    # the label as the checkpoint folder spells it (as in the dataset): exact, else an unambiguous friendly spelling
+    root = Path(args.checkpoints)
+    trained = sorted(p.name for p in root.iterdir() if (p / args.model / "model.json").is_file()) if root.is_dir() else []
+    hits = matching_labels(args.gesture, trained)
+    if len(hits) > 1:
+        raise SmashgError(f"gesture {args.gesture!r} is ambiguous: it matches {', '.join(hits)} in {root}; give the exact label")
+    gesture = hits[0] if hits else str(args.gesture).strip()
     folder = Path(args.checkpoints) / gesture / args.model
     if not (folder / "model.json").is_file() or not (folder / "model.npz").is_file():
         known = sorted(set(BUILTIN_MODELS) | set(MODEL_REGISTRY))

@@ -1,22 +1,39 @@
 """Roll a trained gesture model out with an ODE solver: new trajectories at any speed.
 
     python -m smashg_torch.rollout --gesture ok --model krr --solver rk4 --delta 0.5 --steps 30 --n 5
+    python -m smashg_torch.rollout --gesture ok,paper --clips ok_003,paper_007 --sigma 0 --no-plot
+    python -m smashg_torch.rollout --gesture all --starts my_poses.npz
 
 Loads ``<checkpoints>/<gesture>/<model>/`` (made by ``python -m smashg_torch.train``), starts
 from the first valid frame of the gesture's training clips (the names recorded in the
-checkpoint; the dataset's clips of that gesture if none of them is found) plus N(0, sigma^2)
+checkpoint; the dataset's clips of that gesture if none of them is found) -- or of the
+clips named by ``--clips``, or from the states in ``--starts FILE.npz`` -- plus N(0, sigma^2)
 noise in standardised units, and integrates ``dz/dt = f(z)`` with torchdiffeq on the grid
 ``t = k * delta`` (k = 0 .. steps), all starts in one batch. Time is measured in frames of
 the training data, so ``--solver euler --delta 1`` is exactly the study's map
 ``z <- z + f(z)``; a smaller delta samples the motion more finely (slower when played back
 at the data's frame rate), a larger one coarser (faster).
 
-Writes to OUT (default ``runs/rollout/<gesture>_<model>_<solver>_d<delta>``):
+``--starts FILE.npz``: one array (or one named ``keypoints`` or ``states``), either raw
+states ``(N, D)`` -- for a hand model its ``D`` hand features, unstandardised, as the
+dataset's clips give them -- or hand keypoints ``(N, 21, 3)`` in metres (hand models only).
+Without ``--n``, there is one trajectory per start (5 from the training clips); with it,
+start i is start ``i mod (number of starts)``.
+
+``--gesture`` takes a label (``Angle``, ``thumbs_up``; a friendly spelling such as
+``thumbs-up`` or ``OK`` if it matches one label only), a comma-separated list of them, or
+``all``: every label of the dataset, plus the pooled model (``<checkpoints>/all/<model>/``) if
+one was trained (``train gesture=all pooled=true``). One gesture writes the layout below
+into OUT; several write it into ``OUT/<label>/`` each (``OUT/all/`` for the pooled model),
+with a ``rollout.json`` in OUT listing them.
+
+Writes to OUT (default ``runs/rollout/<gesture>_<model>_<solver>_d<delta>``, the gestures
+joined by ``+`` or ``all``):
 
 - ``trajectories/``: the rollouts in the dataset format (hand models: keypoints, plus the
   ``features`` and standardised ``states_std`` per frame; state models: ``states``, plus
   ``states_std``), one clip per start, its settings in each clip's provenance;
-- ``rollout.png``: the trajectories in the plane of the first two principal components of
+- ``rollout.png`` (not with ``--no-plot``): the trajectories in the plane of the first two principal components of
   the dataset's frames, and the features that vary most in the training clips over time
   (a trajectory is drawn up to where some ``|z|`` first exceeds 3 x the largest ``|z|`` of
   the training frames, and marked x there);
@@ -51,7 +68,9 @@ from .features import FeatureSpec
 from .fileio import atomic_write
 from .states import clip_states
 from .synthesis import synthesize
-from .training import ALL, normalize_label
+from .fileio import read_npz
+from .labels import ALL, is_all, resolve_label
+from .states import states_to_keypoints
 
 DEFAULT_DATA = "data/builtin"
 DEFAULT_CHECKPOINTS = "checkpoints"
@@ -66,9 +85,13 @@ class Parser(argparse.ArgumentParser):
         fail(f"{message} (see --help)")
 
 
-def add_common_args(p: argparse.ArgumentParser) -> None:
+GESTURE_HELP = ("gesture label of the dataset (e.g. ok, thumbs_up, Angle; thumbs-up or OK where unambiguous), "
+                "or 'all' for the pooled model trained on every gesture (train gesture=all pooled=true)")
+
+
+def add_common_args(p: argparse.ArgumentParser, gesture_help: str = GESTURE_HELP) -> None:
     """Options shared by ``rollout`` and ``compare``: which model, which data, which starts."""
-    p.add_argument("--gesture", required=True, help="gesture label of the dataset (e.g. ok, thumbs_up), or 'all' for the model of all gestures")
+    p.add_argument("--gesture", required=True, help=gesture_help)
     p.add_argument("--model", default="krr", help="registered model name: krr, rff, gp, node, ... (default: krr)")
     p.add_argument("--n", type=int, default=5, help="number of trajectories / starts (default: 5)")
     p.add_argument("--sigma", type=float, default=0.1, help="start noise, standard deviation in standardised units (default: 0.1)")
@@ -82,7 +105,15 @@ def add_common_args(p: argparse.ArgumentParser) -> None:
 
 def parse_args(argv=None):
     p = Parser(prog="python -m smashg_torch.rollout", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_common_args(p)
+    add_common_args(p, "a gesture label of the dataset (e.g. ok, thumbs_up, Angle; thumbs-up or OK where unambiguous), "
+                       "a comma-separated list of them, or 'all': every label, plus the pooled model if one was trained; "
+                       "several gestures go to OUT/<label>/ each")
+    p.add_argument("--clips", default=None,
+                   help="comma-separated clip names of the dataset (--data) to start from, instead of the model's training clips")
+    p.add_argument("--starts", default=None, metavar="FILE.npz",
+                   help="start from the states in FILE.npz: raw states (N, D) or hand keypoints (N, 21, 3)")
+    p.add_argument("--no-plot", action="store_true", help="write no rollout.png")
+    p.set_defaults(n=None)
     p.add_argument("--solver", default="euler", help=f"ODE solver: {', '.join(SOLVERS)} (default: euler)")
     p.add_argument("--delta", type=float, default=1.0, help="time between output frames, in frames of the training data (default: 1)")
     p.add_argument("--steps", type=int, default=30, help="number of steps; each trajectory has steps + 1 frames (default: 30)")
@@ -165,7 +196,7 @@ class Setup:
     gesture: str
     spec: FeatureSpec | None
     starts: list[Clip]
-    start_source: str  # "train_clips" (the checkpoint's) or "dataset" (the gesture's clips)
+    start_source: str  # "train_clips" (the checkpoint's) or "dataset" (the gesture's clips); rollout adds "clips", "starts_file"
 
     def standardised(self, clips: list[Clip]) -> list[np.ndarray]:
         return [self.model.standardizer.transform(clip_states(c, self.spec)) for c in clips]
@@ -184,14 +215,18 @@ class Setup:
         return self.spec.names() if self.spec is not None else [f"x{i}" for i in range(self.model.dim)]
 
 
-def load_setup(gesture: str, model_name: str, checkpoints: str, data: str) -> Setup:
-    """Open the dataset, resolve the gesture, load and check its checkpoint, pick the start clips."""
+def open_data(data: str) -> Dataset:
+    """The dataset the starts come from; the built-in data is made if ``data`` is its folder and absent."""
+    return open_dataset(Path(data), generate=os.path.normpath(data) == os.path.normpath(DEFAULT_DATA),
+                        log=lambda m: print(m, file=sys.stderr))
+
+
+def load_setup(gesture: str, model_name: str, checkpoints: str, data: str, dataset: Dataset | None = None) -> Setup:
+    """Open the dataset (unless given), resolve the gesture, load and check its checkpoint, pick the start clips."""
     path = Path(data)
-    dataset = open_dataset(path, generate=os.path.normpath(data) == os.path.normpath(DEFAULT_DATA),
-                           log=lambda m: print(m, file=sys.stderr))
-    g = normalize_label(gesture)
-    if g != ALL and g not in dataset.labels:
-        raise SmashgError(f"unknown gesture {gesture!r}; {path} has: {', '.join(dataset.labels)} (or 'all')")
+    if dataset is None:
+        dataset = open_data(data)
+    g = resolve_label(gesture, dataset.labels, str(path))
     pool = dataset.clips if g == ALL else dataset.by_label(g)
     if not pool:
         raise SmashgError(f"{path} has no clip of gesture {g!r} to start from")
@@ -292,7 +327,79 @@ def command_line(module: str, argv) -> str:
 
 
 def default_out(gesture: str, model: str, solver: str, delta: float) -> Path:
-    return Path("runs") / "rollout" / f"{normalize_label(gesture)}_{model}_{solver}_d{delta:g}"
+    """``gesture``: the resolved label (or labels joined by '+', or 'all')."""
+    return Path("runs") / "rollout" / f"{gesture}_{model}_{solver}_d{delta:g}"
+
+
+def resolve_gesture_list(text: str, dataset: Dataset, where: str, model: str, checkpoints: str) -> tuple[list[str], bool]:
+    """The labels ``--gesture`` names, and whether it named several (or 'all'): 'all' is every
+    label, plus the pooled model :data:`ALL` if ``checkpoints/all/<model>/`` exists."""
+    items = [x.strip() for x in str(text).split(",") if x.strip()]
+    if not items:
+        raise ConfigError("--gesture: give a label, a comma-separated list of labels, or 'all'")
+    out = []
+    for item in items:
+        if is_all(item):
+            out += list(dataset.labels)
+            if (Path(checkpoints) / ALL / model / "model.json").is_file():
+                out.append(ALL)
+        else:
+            out.append(resolve_label(item, dataset.labels, where))
+    return list(dict.fromkeys(out)), len(items) > 1 or any(is_all(x) for x in items)
+
+
+def read_start_clips(path: str | os.PathLike, dataset: Dataset, model: GestureModel, spec: FeatureSpec | None,
+                     label: str) -> list[Clip]:
+    """One one-frame clip per start state of ``--starts`` ``path`` (see the module docstring),
+    checked against ``model``; hand clips get keypoints (from raw features: decoded, wrist at 0)."""
+    path = Path(path)
+    arrays = read_npz(path, "start states", error=SmashgError)
+    named = [k for k in ("keypoints", "states") if k in arrays]
+    if named:
+        arr = arrays[named[0]]
+    elif len(arrays) == 1:
+        arr = next(iter(arrays.values()))
+    else:
+        raise SmashgError(f"{path}: give one array, or one named 'keypoints' or 'states'; found {', '.join(sorted(arrays)) or 'none'}")
+    arr = np.asarray(arr)
+    if not np.issubdtype(arr.dtype, np.number) or np.issubdtype(arr.dtype, np.complexfloating):
+        raise SmashgError(f"{path}: start states must be real numbers, got {arr.dtype}")
+    arr = arr.astype(np.float64)
+    is_keypoints = arr.ndim == 3 and arr.shape[1:] == (21, 3)
+    if not (is_keypoints or arr.ndim == 2) or arr.shape[0] < 1:
+        raise SmashgError(f"{path}: start states must be raw states (N, D) or hand keypoints (N, 21, 3), got shape {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise SmashgError(f"{path}: start states contain NaN or infinite values")
+    if spec is None:
+        if is_keypoints:
+            raise SmashgError(f"{path}: holds hand keypoints, but the model was trained on {model.dim}-D state trajectories")
+        if arr.shape[1] != model.dim:
+            raise SmashgError(f"{path}: start states have D={arr.shape[1]}, but the model expects {model.dim}-D states")
+        return [Clip(f"{path.stem}[{i}]", label, np.ones(1, bool), states=arr[i:i + 1], handedness="unknown")
+                for i in range(len(arr))]
+    if not is_keypoints:
+        if arr.shape[1] != spec.dim:
+            raise SmashgError(f"{path}: start states have D={arr.shape[1]}, but the model expects {spec.dim} raw hand features "
+                              f"(rotation={spec.rotation}, include_root={spec.include_root}) or keypoints (N, 21, 3)")
+        arr = states_to_keypoints(arr, spec)
+    clips = [Clip(f"{path.stem}[{i}]", label, np.ones(1, bool), keypoints=arr[i:i + 1]) for i in range(len(arr))]
+    for clip in clips:
+        clip_states(clip, spec)  # a degenerate hand (collinear palm, ...) is one clear error here
+    return clips
+
+
+def named_clips(names: str, dataset: Dataset, where: str) -> list[Clip]:
+    """The clips of ``dataset`` named in the comma-separated ``names`` (``--clips``)."""
+    wanted = [x.strip() for x in str(names).split(",") if x.strip()]
+    if not wanted:
+        raise ConfigError("--clips: give a comma-separated list of clip names")
+    by_name = {c.name: c for c in dataset.clips}
+    unknown = [x for x in wanted if x not in by_name]
+    if unknown:
+        known = sorted(by_name)
+        shown = ", ".join(known[:12]) + (f", ... ({len(known)} clips)" if len(known) > 12 else "")
+        raise SmashgError(f"--clips: no clip {', '.join(map(repr, unknown))} in {where}; it has: {shown}")
+    return [by_name[x] for x in wanted]
 
 
 def _mask_nonfinite(ds: Dataset) -> list[int]:
@@ -314,16 +421,61 @@ def run(args, argv=None) -> Path:
     check_positive("delta", args.delta)
     if args.steps < 1:
         raise ConfigError(f"steps must be >= 1, got {args.steps}")
-    check_starts(args.n, args.sigma)
+    check_starts(5 if args.n is None else args.n, args.sigma)
     check_positive("rtol", args.rtol)
     check_positive("atol", args.atol)
-    out = Path(args.out) if args.out else default_out(args.gesture, args.model, args.solver, args.delta)
-    check_out(out, "rollout.json")
+    clips_arg, starts_arg = getattr(args, "clips", None), getattr(args, "starts", None)
+    if clips_arg is not None and starts_arg is not None:
+        raise ConfigError("give --clips or --starts, not both")
+    if args.out:
+        check_out(Path(args.out), "rollout.json")
 
-    setup = load_setup(args.gesture, args.model, args.checkpoints, args.data)
+    dataset = open_data(args.data)
+    gestures, several = resolve_gesture_list(args.gesture, dataset, str(args.data), args.model, args.checkpoints)
+    name = ALL if any(is_all(x) for x in str(args.gesture).split(",")) else "+".join(gestures)
+    out = Path(args.out) if args.out else default_out(name, args.model, args.solver, args.delta)
+    check_out(out, "rollout.json")
+    given = named_clips(clips_arg, dataset, str(args.data)) if clips_arg is not None else None
+
+    runs = []  # (sub-folder, dataset of trajectories, config, plot arguments or None), all computed before writing
+    for g in gestures:
+        setup = load_setup(g, args.model, args.checkpoints, args.data, dataset=dataset)
+        runs.append(_roll(setup, args, argv, given, out / g if several else out))
+    with staged_output(out, "rollout.json") as tmp:
+        for g, (ds, config, plot) in zip(gestures, runs):
+            folder = tmp / g if several else tmp
+            save_dataset(ds, folder / "trajectories")
+            if plot is not None:
+                from .analysis.solvers import plot_rollout
+
+                plot_rollout(*plot[0], folder / "rollout.png", **plot[1])
+            config["wall_seconds"] = time.perf_counter() - t_start
+            write_json(folder / "rollout.json", config)
+        if several:
+            write_json(tmp / "rollout.json", {
+                "command": command_line("rollout", argv), "version": __version__, "gestures": gestures, "model": args.model,
+                "folders": {g: g for g in gestures}, "out": str(out), "wall_seconds": time.perf_counter() - t_start,
+                "summary": {g: config["summary"] for g, (_, config, _) in zip(gestures, runs)}})
+    for g, (ds, config, _) in zip(gestures, runs):
+        where = out / g if several else out
+        files = "rollout.png and rollout.json" if config["files"]["plot"] else "rollout.json"
+        print(f"wrote {config['n']} trajectories of {args.steps + 1} frames (t = 0 .. {config['duration']:g}) to "
+              f"{where}/trajectories, {files}" + (f" ({g})" if several else ""))
+    return out
+
+
+def _roll(setup: Setup, args, argv, given: list[Clip] | None, out: Path) -> tuple[Dataset, dict, tuple | None]:
+    """One gesture's rollouts: the trajectories as a dataset, rollout.json's content, and the plot's arguments."""
     model = setup.model
+    if getattr(args, "starts", None) is not None:
+        starts, source = read_start_clips(args.starts, setup.dataset, model, setup.spec, setup.gesture), "starts_file"
+    elif given is not None:
+        starts, source = given, "clips"
+    else:
+        starts, source = setup.starts, setup.start_source
+    n = len(starts) if args.n is None and source in ("clips", "starts_file") else (5 if args.n is None else args.n)
     t0 = time.perf_counter()
-    syn = synthesize(model, setup.starts, n=args.n, sigma=args.sigma, steps=args.steps, delta=args.delta, seed=args.seed,
+    syn = synthesize(model, starts, n=n, sigma=args.sigma, steps=args.steps, delta=args.delta, seed=args.seed,
                      solver=args.solver, rtol=args.rtol, atol=args.atol)
     seconds = time.perf_counter() - t0
     fps = float(setup.starts[0].fps)
@@ -331,17 +483,19 @@ def run(args, argv=None) -> Path:
     ds.description = f"{args.model} rollout of {setup.gesture!r}: {args.solver}, delta={args.delta:g}, {args.steps} steps"
     for clip in ds.clips:
         clip.provenance.update({"steps": args.steps, "rtol": args.rtol, "atol": args.atol, "checkpoint": str(setup.model_dir),
-                                "time_per_frame": args.delta, "command": "smashg_torch.rollout"})
+                                "time_per_frame": args.delta, "command": "smashg_torch.rollout", "start_source": source})
+        if source == "starts_file":
+            clip.provenance["starts_file"] = str(args.starts)
     diverged = _mask_nonfinite(ds)
     if diverged:
-        print(f"warning: {len(diverged)} of {args.n} trajectories left the finite numbers (diverged); those frames are "
-              "masked invalid; try a smaller --delta or another --solver", file=sys.stderr)
+        print(f"warning: {len(diverged)} of {n} trajectories left the finite numbers (diverged); those frames are "
+              f"masked invalid; try a smaller --delta or another --solver (gesture {setup.gesture!r})", file=sys.stderr)
 
     times = np.arange(args.steps + 1) * args.delta
     train_z = setup.standardised(setup.starts)
     bound = PLOT_BOUND_FACTOR * max_abs(np.concatenate(train_z))
     with np.errstate(invalid="ignore"):
-        left = [ds.clips[i].name for i in range(args.n) if not (np.abs(syn.z[i]) <= bound).all()]
+        left = [ds.clips[i].name for i in range(n) if not (np.abs(syn.z[i]) <= bound).all()]
     config = {
         "command": command_line("rollout", argv),
         "version": __version__,
@@ -358,16 +512,17 @@ def run(args, argv=None) -> Path:
         "time_unit": "one frame of the training data",
         "rtol": args.rtol,
         "atol": args.atol,
-        "n": args.n,
+        "n": n,
         "sigma": args.sigma,
         "seed": args.seed,
         "data": str(args.data),
         "dataset_kind": setup.dataset.kind,
-        "start_source": setup.start_source,
+        "start_source": source,
         "start_clips": syn.starts,
+        "starts_file": str(args.starts) if source == "starts_file" else None,
         "fps": fps,
         "out": str(out),
-        "files": {"trajectories": "trajectories", "plot": "rollout.png", "config": "rollout.json"},
+        "files": {"trajectories": "trajectories", "plot": None if args.no_plot else "rollout.png", "config": "rollout.json"},
         "summary": {
             "diverged": [ds.clips[i].name for i in diverged],
             "bound": bound,
@@ -376,19 +531,12 @@ def run(args, argv=None) -> Path:
             "integration_seconds": seconds,
         },
     }
-    from .analysis.solvers import plot_rollout
-
-    frames = setup.frames_by_label()
-    with staged_output(out, "rollout.json") as tmp:
-        save_dataset(ds, tmp / "trajectories")
-        plot_rollout(syn.z, times, frames, train_z, setup.feature_names(), tmp / "rollout.png",
-                     title=f"{args.n} '{setup.gesture}' rollouts of {args.model}: {args.solver}, delta = {args.delta:g}, {args.steps} steps",
-                     bound=bound)
-        config["wall_seconds"] = time.perf_counter() - t_start
-        write_json(tmp / "rollout.json", config)
-    print(f"wrote {args.n} trajectories of {args.steps + 1} frames (t = 0 .. {times[-1]:g}) to {out}/trajectories, "
-          f"rollout.png and rollout.json")
-    return out
+    plot = None
+    if not args.no_plot:
+        plot = ((syn.z, times, setup.frames_by_label(), train_z, setup.feature_names()),
+                {"title": f"{n} '{setup.gesture}' rollouts of {args.model}: {args.solver}, delta = {args.delta:g}, {args.steps} steps",
+                 "bound": bound})
+    return ds, config, plot
 
 
 def main(argv=None):

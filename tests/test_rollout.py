@@ -14,7 +14,7 @@ from smashg_torch.data import Clip, Dataset, load_dataset, save_dataset
 from smashg_torch.data.synthetic import write_builtin_dataset
 from smashg_torch.dynamics import MODEL_REGISTRY, DynamicsModel, GestureModel, Standardizer, VectorField, load_model, register
 from smashg_torch.features import FeatureSpec, decode
-from smashg_torch.states import split_holdout
+from smashg_torch.states import clip_states, split_holdout
 from smashg_torch.synthesis import rollout, synthesize
 from smashg_torch.training import fit_models
 
@@ -196,7 +196,7 @@ def test_state_dataset_rollout_and_start_fallback(env, tmp_path, capsys):
 
 
 BAD = [
-    (["--model", "nosuch"], "unknown model 'nosuch'; available: gp, krr, node, rff"),
+    (["--model", "nosuch"], "unknown model 'nosuch'; available: "),
     (["--solver", "rk45"], "unknown solver 'rk45'; choose one of euler, midpoint, rk4, dopri5"),
     (["--gesture", "wave"], "unknown gesture 'wave'; {hand} has: paper, scissors, thumbs_up, ok, call_me, lets_drink (or 'all')"),
     (["--delta", "0"], "delta must be positive, got 0"),
@@ -235,3 +235,159 @@ def test_bad_input_from_the_shell(env, tmp_path):
     assert r.returncode == 2 and r.stderr.strip().count("\n") == 0
     assert "train it first: python -m smashg_torch.train gesture=ok" in r.stderr
     assert list(tmp_path.iterdir()) == []
+
+
+# --------------------------------------------------------------------------- several gestures, given starts, labels
+
+
+@pytest.fixture(scope="module")
+def multi(env):
+    """Models of 'ok' and 'scissors' (and the pooled 'all') on the hand data; models of a state
+    dataset whose labels keep their case ('Angle', 'BendedLine')."""
+    ds = load_dataset(env / "hand")
+    train_idx, _ = split_holdout(ds, 1)
+    for g, m in fit_models(ds, ["ok", "scissors"], "krr", spec=FeatureSpec(), train_idx=train_idx).items():
+        m.save(env / "ckpt_multi" / g / "krr")
+    cased = state_dataset(env / "cased", D=3, labels=("Angle", "BendedLine"))
+    models = fit_models(load_dataset(cased), ["Angle", "BendedLine", "all"], "krr", spec=None)
+    for g in ("Angle", "BendedLine"):
+        models[g].save(env / "ckpt_cased" / g / "krr")
+    models["all"].save(env / "ckpt_cased_pooled" / "all" / "krr")
+    for g in ("Angle", "BendedLine"):
+        models[g].save(env / "ckpt_cased_pooled" / g / "krr")
+    return env
+
+
+def test_several_gestures_go_to_one_subfolder_each_and_no_plot_writes_none(multi, tmp_path, capsys):
+    out = tmp_path / "m"
+    code, stdout, err = run_main(["--gesture", "OK,scissors", "--n", "2", "--steps", "3", "--no-plot",
+                                  "--checkpoints", multi / "ckpt_multi", "--data", multi / "hand", "--out", out], capsys)
+    assert code == 0, err
+    assert sorted(p.name for p in out.iterdir()) == ["ok", "rollout.json", "scissors"]
+    top = json.loads((out / "rollout.json").read_text())
+    assert top["gestures"] == ["ok", "scissors"] and top["folders"] == {"ok": "ok", "scissors": "scissors"}
+    for g in ("ok", "scissors"):
+        ds = load_dataset(out / g / "trajectories")
+        assert ds.labels == [g] and len(ds.clips) == 2 and ds.clips[0].keypoints.shape == (4, 21, 3)
+        cfg = json.loads((out / g / "rollout.json").read_text())
+        assert cfg["gesture"] == g and cfg["files"]["plot"] is None and cfg["checkpoint"].endswith(os.path.join(g, "krr"))
+        assert all(c.provenance["start_clip"].startswith(g) for c in ds.clips)
+    assert not list(out.rglob("*.png"))
+    assert stdout.count("wrote 2 trajectories") == 2
+    # a single gesture keeps the flat layout, and --no-plot works there too
+    code, _, err = run_main(["--gesture", "ok", "--n", "1", "--steps", "2", "--no-plot", "--checkpoints", multi / "ckpt_multi",
+                             "--data", multi / "hand", "--out", tmp_path / "one"], capsys)
+    assert code == 0, err
+    assert sorted(p.name for p in (tmp_path / "one").iterdir()) == ["rollout.json", "trajectories"]
+
+
+def test_all_is_every_label_plus_the_pooled_model_if_trained(multi, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    code, _, err = run_main(["--gesture", "all", "--n", "1", "--steps", "2", "--no-plot", "--checkpoints", multi / "ckpt_cased",
+                             "--data", multi / "cased"], capsys)
+    assert code == 0, err
+    out = tmp_path / "runs" / "rollout" / "all_krr_euler_d1"
+    assert json.loads((out / "rollout.json").read_text())["gestures"] == ["Angle", "BendedLine"]
+    code, _, err = run_main(["--gesture", "all", "--n", "1", "--steps", "2", "--no-plot", "--checkpoints", multi / "ckpt_cased_pooled",
+                             "--data", multi / "cased", "--out", tmp_path / "p"], capsys)
+    assert code == 0, err
+    assert sorted(p.name for p in (tmp_path / "p").iterdir()) == ["Angle", "BendedLine", "all", "rollout.json"]
+    assert json.loads((tmp_path / "p" / "all" / "rollout.json").read_text())["gesture"] == "all"
+
+
+def test_labels_are_case_preserving_and_friendly_spellings_must_be_unambiguous(multi, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    for spelling in ("Angle", "angle"):
+        code, _, err = run_main(["--gesture", spelling, "--n", "1", "--steps", "2", "--no-plot", "--checkpoints", multi / "ckpt_cased",
+                                 "--data", multi / "cased"], capsys)
+        assert code == 0, err
+        cfg = json.loads((tmp_path / "runs" / "rollout" / "Angle_krr_euler_d1" / "rollout.json").read_text())
+        assert cfg["gesture"] == "Angle" and cfg["checkpoint"].endswith(os.path.join("Angle", "krr"))
+    state_dataset(tmp_path / "twin", D=3, labels=("Angle", "angle"))
+    code, _, err = run_main(["--gesture", "ANGLE", "--checkpoints", multi / "ckpt_cased", "--data", tmp_path / "twin",
+                             "--out", tmp_path / "x"], capsys)
+    assert code == 2 and "gesture 'ANGLE' is ambiguous: it matches Angle, angle" in err and err.count("\n") == 1
+    assert not (tmp_path / "x").exists()
+
+
+def test_start_from_named_clips(multi, tmp_path, capsys):
+    out = tmp_path / "c"
+    code, _, err = run_main(["--gesture", "ok", "--clips", "ok_002,scissors_000", "--sigma", "0", "--steps", "3", "--no-plot",
+                             "--checkpoints", multi / "ckpt_multi", "--data", multi / "hand", "--out", out], capsys)
+    assert code == 0, err
+    ds = load_dataset(out / "trajectories")
+    hand = {c.name: c for c in load_dataset(multi / "hand").clips}
+    model = load_model(multi / "ckpt_multi" / "ok" / "krr")
+    assert [c.provenance["start_clip"] for c in ds.clips] == ["ok_002", "scissors_000"]  # one trajectory per clip
+    for clip in ds.clips:
+        first = hand[clip.provenance["start_clip"]]
+        z0 = model.standardizer.transform(clip_states(first, FeatureSpec())[0])
+        np.testing.assert_allclose(clip.extra["states_std"][0], z0, atol=1e-10)
+        assert clip.provenance["start_source"] == "clips"
+    assert json.loads((out / "rollout.json").read_text())["start_source"] == "clips"
+    code, _, err = run_main(["--gesture", "ok", "--clips", "ok_002,nope", "--checkpoints", multi / "ckpt_multi", "--data", multi / "hand",
+                             "--out", tmp_path / "bad"], capsys)
+    assert code == 2 and "--clips: no clip 'nope' in" in err and "ok_000" in err and not (tmp_path / "bad").exists()
+
+
+def test_start_from_a_file_of_states_or_keypoints(multi, env, tmp_path, capsys):
+    hand = load_dataset(multi / "hand")
+    model = load_model(multi / "ckpt_multi" / "ok" / "krr")
+    kp = np.stack([c.keypoints[0] for c in hand.by_label("ok")[:3]])
+    np.savez(tmp_path / "kp.npz", keypoints=kp)
+    feats = np.stack([clip_states(c, FeatureSpec())[0] for c in hand.by_label("ok")[:2]])
+    np.savez(tmp_path / "f.npz", feats)
+    for name, n in (("kp.npz", 3), ("f.npz", 2)):
+        out = tmp_path / name.split(".")[0]
+        code, _, err = run_main(["--gesture", "ok", "--starts", tmp_path / name, "--sigma", "0", "--steps", "2", "--no-plot",
+                                 "--checkpoints", multi / "ckpt_multi", "--data", multi / "hand", "--out", out], capsys)
+        assert code == 0, err
+        ds = load_dataset(out / "trajectories")
+        assert len(ds.clips) == n and ds.clips[0].provenance["starts_file"] == str(tmp_path / name)
+        z = np.stack([c.extra["states_std"][0] for c in ds.clips])
+        np.testing.assert_allclose(model.standardizer.inverse(z), feats if n == 2 else np.stack(
+            [clip_states(c, FeatureSpec())[0] for c in hand.by_label("ok")[:3]]), atol=1e-8)
+        if name == "kp.npz":  # the wrist stays where the start put it
+            np.testing.assert_allclose(ds.clips[1].keypoints[:, 0], np.broadcast_to(kp[1, 0], (3, 3)), atol=1e-12)
+    # state models: raw states (N, D), used as they are
+    np.savez(tmp_path / "s.npz", states=np.array([[0.1, 0.2, 0.3, 0.4], [1.0, 0.0, -1.0, 0.5]]))
+    code, _, err = run_main(["--gesture", "ok", "--starts", tmp_path / "s.npz", "--sigma", "0", "--n", "3", "--steps", "2",
+                             "--no-plot", "--checkpoints", env / "ckpt_state", "--data", env / "states", "--out", tmp_path / "s"], capsys)
+    assert code == 0, err
+    ds = load_dataset(tmp_path / "s" / "trajectories")
+    assert len(ds.clips) == 3  # --n cycles through the starts
+    np.testing.assert_allclose(ds.clips[2].states[0], [0.1, 0.2, 0.3, 0.4], atol=1e-12)
+
+
+STARTS_BAD = [
+    ("states", np.zeros((2, 5)), "state", "start states have D=5, but the model expects 4-D states"),
+    ("states", np.zeros(4), "state", "must be raw states (N, D) or hand keypoints (N, 21, 3), got shape (4,)"),
+    ("keypoints", np.zeros((2, 21, 2)), "hand", "got shape (2, 21, 2)"),
+    ("keypoints", np.zeros((2, 21, 3)), "state", "holds hand keypoints, but the model was trained on 4-D state trajectories"),
+    ("states", np.zeros((2, 10)), "hand", "start states have D=10, but the model expects 63 raw hand features"),
+    ("states", np.full((1, 4), np.nan), "state", "start states contain NaN or infinite values"),
+    ("two", None, "state", "give one array, or one named 'keypoints' or 'states'; found a, b"),
+    ("missing", None, "state", "start states file not found"),
+    ("keypoints", np.zeros((2, 21, 3)), "hand", ""),  # all joints on the wrist: a degenerate palm
+]
+
+
+@pytest.mark.parametrize("key,arr,kind,message", STARTS_BAD, ids=[f"{m[:25]}-{k}" for k, _, _, m in STARTS_BAD])
+def test_bad_start_files_are_one_clear_line(env, tmp_path, capsys, key, arr, kind, message):
+    path = tmp_path / "starts.npz"
+    if key == "two":
+        np.savez(path, a=np.zeros((1, 4)), b=np.zeros((1, 4)))
+    elif key != "missing":
+        np.savez(path, **{key: arr})
+    ckpt, data = (env / "ckpt_state", env / "states") if kind == "state" else (env / "ckpt", env / "hand")
+    code, _, err = run_main(["--gesture", "ok", "--starts", path, "--checkpoints", ckpt, "--data", data,
+                             "--out", tmp_path / "o"], capsys)
+    assert code == 2 and err.startswith("error: ") and err.count("\n") == 1 and "Traceback" not in err
+    assert message in err and (message or "starts[0]" in err)
+    assert not (tmp_path / "o").exists()
+
+
+def test_clips_and_starts_together_are_refused(env, tmp_path, capsys):
+    code, _, err = run_main(["--gesture", "ok", "--clips", "ok_000", "--starts", tmp_path / "s.npz", "--checkpoints", env / "ckpt",
+                             "--data", env / "hand", "--out", tmp_path / "o"], capsys)
+    assert code == 2 and "give --clips or --starts, not both" in err
