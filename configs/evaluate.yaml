@@ -14,7 +14,13 @@ k: 5                    # horizon of the k-step error
 recognition: auto       # one_step | likelihood | auto (likelihood when the model offers one)
 out: runs/evaluate/${model.name}   # metrics.json, metrics.md, confusion.png, config.yaml
 progress: true          # a progress bar over the folds (on a terminal)
+rollouts: true          # write the scored rollouts (one per held-out clip, from its first frame) to <out>/rollouts/ (dataset format)
 seed: 0
+
+standardizer:           # z = (x - mean) / scale, the space every model learns in
+  per: shared           # shared: one for all gestures (their fields share one space) | label: one per gesture
+  fit_on: frames        # frames: every valid frame | inputs: the frames that start a pair (the study's code)
+  constant: fix         # fix: features constant in the data (3 of the palm frame's) are held still | sklearn: StandardScaler's tiny scale
 
 features:               # the feature transform for hand clips (ignored for state datasets)
   rotation: euler       # euler | 6d

@@ -1,5 +1,6 @@
 # python -m smashg_torch.train gesture=ok            (one gesture)
-# python -m smashg_torch.train gesture=all           (each gesture + one model for all)
+# python -m smashg_torch.train gesture=all           (one model per gesture)
+# python -m smashg_torch.train gesture=all pooled=true model=rff   (and one pooled model of every clip)
 # python -m smashg_torch.train data.path=my_dataset model.params.gamma=0.02
 # python -m smashg_torch.train +experiment=study        (configs/experiment/study.yaml)
 defaults:
@@ -8,9 +9,19 @@ defaults:
   - trainer: default
   - _self_
 
-gesture: all            # a label of the dataset, or "all"
+gesture: all            # a label of the dataset (exact, or e.g. thumbs-up / OK if unambiguous), or "all"
+pooled: false           # with gesture=all, also fit one "all" model on the clips of every gesture
+                        # (<checkpoint_dir>/all/<model>/). Exact kernels (model=krr, model=gp method=exact)
+                        # grow with the square of ALL frames (memory) and their cube (time): for more than
+                        # a few thousand frames use model=rff (linear in the frames) or model=gp
+                        # (method=auto/variational: the sparse GP above max_exact pairs) for the pooled model
 seed: 0
 checkpoint_dir: checkpoints   # models go to <checkpoint_dir>/<gesture>/<model.name>/
+
+standardizer:           # z = (x - mean) / scale, the space every model learns in
+  per: shared           # shared: one for all gestures (their fields share one space) | label: one per gesture
+  fit_on: frames        # frames: every valid frame | inputs: the frames that start a pair (the study's code)
+  constant: fix         # fix: features constant in the data (3 of the palm frame's) are held still | sklearn: StandardScaler's tiny scale
 
 features:               # the feature transform for hand clips (ignored for state datasets)
   rotation: euler       # euler (3 values) | 6d (6 values, no gimbal lock)
@@ -30,9 +41,13 @@ hydra:
       rotation-invariant hand features (or on generic state trajectories), and save it to
       <checkpoint_dir>/<gesture>/<model>/ (model.npz, model.json, config.yaml).
       With no data given, the built-in synthetic gestures are made in data/builtin.
+      gesture=all trains one model per label; pooled=true adds one "all" model fitted on
+      every clip (exact krr / gp cost grows with the square of all frames: use model=rff or
+      the sparse gp for it on large data).
     footer: |
       Examples:
         python -m smashg_torch.train gesture=ok
         python -m smashg_torch.train gesture=all model=krr model.params.gamma=0.02
+        python -m smashg_torch.train gesture=all pooled=true model=rff
         python -m smashg_torch.train +experiment=study
         python -m smashg_torch.train data.path=my_dataset data.generate=false data.holdout=0

@@ -14,7 +14,10 @@ once. For each held-out clip: the one-step error, the k-step error (from every v
 the full rollout from its first frame (per-frame, DTW and final-pose errors), and the gesture
 recognised by the fold's models (lowest one-step error, or highest log-likelihood for models
 that offer one). Writes ``metrics.json``, ``metrics.md``, ``confusion.png`` and
-``config.yaml`` into ``out`` and prints the table.
+``config.yaml`` into ``out`` and prints the table; and (unless ``rollouts=false``) the
+rollouts it scores, in the dataset format, to ``out/rollouts/<label>/<clip>.npz``: one per
+held-out clip, named as it, from its first valid frame for as many frames as it has, its
+provenance naming the fold, the model (and parameters) and the held-out clip.
 """
 from __future__ import annotations
 
@@ -139,6 +142,8 @@ def cross_validate(
     k: int = 5,
     recognition: str = "auto",
     progress: bool = True,
+    standardizer: dict | None = None,
+    rollouts: str | Path | None = None,
 ) -> dict:
     """Cross-validate ``model_name`` on ``dataset`` (see the module docstring); returns the
     JSON-able metrics (what ``metrics.json`` holds; non-finite values as None).
@@ -146,7 +151,8 @@ def cross_validate(
     ``spec``: the feature transform for hand clips (default ``FeatureSpec()``; ignored for
     state data). ``trainer`` settings go to every fit; without a ``log_dir``, training logs go to a
     temporary folder removed at the end. ``progress``: a tqdm bar over the folds (shown only
-    on a terminal).
+    on a terminal). ``standardizer``: settings for :func:`~smashg_torch.training.fit_standardizer`.
+    ``rollouts``: a folder to write the scored rollouts to (see :func:`_rollout_clip`), or None.
     """
     t_start = time.perf_counter()
     fold_of, n_folds = assign_folds(dataset, folds)
@@ -155,13 +161,13 @@ def cross_validate(
 
     from tqdm.auto import tqdm
 
-    from .evaluation import clip_metrics, confusion_matrix, horizon_errors, recognise_by
+    from .evaluation import clip_metrics, confusion_matrix, first_frame_rollout, horizon_errors, recognise_by
     from .features import FeatureSpec
     from .training import fit_models
 
     spec = (spec or FeatureSpec()) if dataset.kind == "hand" else None
     labels = list(dataset.labels)
-    rows, assignments, fit_seconds = [], [], 0.0
+    rows, assignments, fit_seconds, kept = [], [], 0.0, []
     user_log_dir = (trainer or {}).get("log_dir")
     with tempfile.TemporaryDirectory(prefix="smashg-evaluate-") as tmp:
         bar = tqdm(range(n_folds), desc=f"{model_name}: folds", unit="fold", disable=None if progress else True,
@@ -173,7 +179,8 @@ def cross_validate(
                 settings = dict(trainer or {})
                 settings["log_dir"] = str(Path(user_log_dir or tmp) / f"fold{fold:02d}" / "{gesture}")
                 t0 = time.perf_counter()
-                models = fit_models(dataset, labels, model_name, params, spec, train_idx, trainer=settings)
+                models = fit_models(dataset, labels, model_name, params, spec, train_idx, trainer=settings,
+                                    standardizer=standardizer)
                 fit_seconds += time.perf_counter() - t0
                 trained = sorted({name for m in models.values() for name in m.info["train_clips"]})
                 assignments.append({"fold": fold, "held_out": sorted(dataset.clips[i].name for i in test_idx), "train": trained})
@@ -182,7 +189,8 @@ def cross_validate(
                     model = models[clip.label]
                     row = {"name": clip.name, "label": clip.label, "fold": fold}
                     with np.errstate(all="ignore"):  # a diverging rollout is a result (inf), not a crash
-                        row.update(clip_metrics(model, clip))
+                        t_first, traj = first_frame_rollout(model, clip)
+                        row.update(clip_metrics(model, clip, rollout_from=(t_first, traj)))
                         row["diverged"] = not all(np.isfinite(row[key]) for key in ("rollout", "dtw", "final"))
                         for key in ("rollout", "dtw", "final"):  # NaN here only from a rollout that blew up
                             row[key] = float(np.inf) if np.isnan(row[key]) else row[key]
@@ -193,11 +201,19 @@ def cross_validate(
                     row["predicted"] = pred
                     row["scores"] = {g: float(s) for g, s in scores.items()}
                     rows.append(row)
+                    if rollouts is not None:
+                        kept.append(_rollout_clip(model, clip, t_first, traj, model_name, params, fold, dataset))
                 done = [r["predicted"] == r["label"] for r in rows]
                 bar.set_postfix(accuracy=f"{np.mean(done):.0%}")
         finally:
             bar.close()
     rows.sort(key=lambda r: (labels.index(r["label"]), r["name"]))
+    if rollouts is not None:
+        from .data.dataset import save_dataset
+
+        kept.sort(key=lambda c: (labels.index(c.label), c.name))
+        save_dataset(Dataset(kept, labels, description=f"{model_name} rollouts of the held-out clips from their first frame "
+                             f"({n_folds}-fold cross-validation)"), rollouts, overwrite=True)
     conf = confusion_matrix([(r["label"], r["predicted"]) for r in rows], labels)
     n_models = n_folds * len(labels)
     result = {
@@ -231,6 +247,17 @@ def cross_validate(
         "machine": f"{platform.machine()}, Python {platform.python_version()}",
     }
     return _finite_or_none(result)
+
+
+def _rollout_clip(model, clip, t0: int, traj: np.ndarray, model_name: str, params, fold: int, dataset: Dataset):
+    """The scored rollout of held-out ``clip`` (from its first valid frame ``t0``, as many steps
+    as the clip has) as a clip of the dataset format, named and labelled as the held-out clip,
+    its provenance naming the fold, the model and the held-out clip."""
+    from .evaluation import rollout_clip
+
+    return rollout_clip(model, clip, t0, traj, model_name, {
+        "command": "smashg_torch.evaluate", "fold": int(fold), "model_params": dict(params or {}),
+        "dataset": str(dataset.root) if dataset.root else None, "train_clips": list(model.info.get("train_clips", []))})
 
 
 def _fmt(v, pct=False) -> str:
@@ -321,8 +348,11 @@ def run(cfg: DictConfig, echo: bool = True) -> dict:
         raise ConfigError(f"features: {exc}") from None
     params = OmegaConf.to_container(cfg.model.params, resolve=True) if cfg.model.get("params") is not None else {}
     trainer = OmegaConf.to_container(cfg.trainer, resolve=True)
+    st = cfg.get("standardizer")
     result = cross_validate(dataset, cfg.model.name, params, spec, trainer, cfg.folds, cfg.k, cfg.recognition,
-                            progress=cfg.get("progress", True))
+                            progress=cfg.get("progress", True),
+                            standardizer=OmegaConf.to_container(st, resolve=True) if st is not None else None,
+                            rollouts=Path(cfg.out) / "rollouts" if cfg.get("rollouts", True) else None)
     files = write_report(result, cfg.out, OmegaConf.to_yaml(cfg, resolve=True))
     if echo:
         print(f"\n{metrics_table(result)}\n\n{summary_line(result)}\nwrote {files['metrics'].parent}/"

@@ -1,7 +1,8 @@
 """Train gesture dynamics models (Hydra).
 
     python -m smashg_torch.train gesture=ok
-    python -m smashg_torch.train gesture=all model.params.gamma=0.02
+    python -m smashg_torch.train gesture=all model.params.gamma=0.02     (one model per label)
+    python -m smashg_torch.train gesture=all pooled=true model=rff        (and one on every clip)
     python -m smashg_torch.train data.path=my_dataset data.generate=false
     python -m smashg_torch.train --help     (Hydra's help: every option and its default)
 
@@ -25,13 +26,22 @@ from .evaluation import clip_metrics
 from .features import FeatureSpec
 from .fileio import atomic_write
 from .states import split_holdout
-from .training import ALL, fit_models, resolve_gestures
+from .labels import ALL, resolve_gestures
+from .training import fit_models
+
+
+def _standardizer(cfg: DictConfig) -> dict | None:
+    st = cfg.get("standardizer")
+    return OmegaConf.to_container(st, resolve=True) if st is not None else None
 
 
 def run(cfg: DictConfig) -> dict:
     """Train as ``cfg`` says; returns {gesture: checkpoint folder}."""
     dataset = open_dataset(cfg.data.path, cfg.data.generate, cfg.data.n_clips, cfg.data.seed)
-    gestures = resolve_gestures(dataset, cfg.gesture)
+    pooled = cfg.get("pooled", False)
+    if not isinstance(pooled, bool):
+        raise ConfigError(f"pooled must be true or false, got {pooled!r}")
+    gestures = resolve_gestures(dataset, cfg.gesture, pooled=pooled)
     try:
         spec = FeatureSpec(**cfg.features)
     except (TypeError, ValueError) as exc:
@@ -42,7 +52,8 @@ def run(cfg: DictConfig) -> dict:
     if not trainer.get("log_dir"):
         trainer["log_dir"] = str(Path(cfg.checkpoint_dir) / "{gesture}" / cfg.model.name / "logs")
     models = fit_models(dataset, gestures, cfg.model.name, params, spec, train_idx,
-                        progress=lambda g: print(f"  trained {cfg.model.name} for {g}", flush=True), trainer=trainer)
+                        progress=lambda g: print(f"  trained {cfg.model.name} for {g}", flush=True), trainer=trainer,
+                        standardizer=_standardizer(cfg))
     out = {}
     print(f"\n{'gesture':<12} {'pairs':>6} {'held-out one-step error':>24}")
     for g, model in models.items():

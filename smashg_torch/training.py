@@ -6,29 +6,47 @@ from typing import Iterable
 import numpy as np
 
 from .data.dataset import Dataset
-from .dynamics import GestureModel, Standardizer, TrainData, model_class
+from .dynamics import GestureModel, Standardizer, TrainData, model_class, transition_pairs
 from .errors import ConfigError, SmashgError
 from .features import FeatureSpec
 from .states import dataset_states
 
-ALL = "all"
+# label matching lives in .labels; re-exported here for older imports
+from .labels import ALL, normalize_label, resolve_gestures, resolve_label  # noqa: E402,F401
 
 
-def resolve_gestures(dataset: Dataset, gesture: str) -> list[str]:
-    """``"all"`` -> every label plus ``"all"``; a label -> [label]; else a clear error."""
-    g = normalize_label(gesture)
-    if g == ALL:
-        return list(dataset.labels) + [ALL]
-    if g not in dataset.labels:
-        raise SmashgError(f"unknown gesture {gesture!r}; this dataset has: {', '.join(dataset.labels)} (or 'all')")
-    if not dataset.by_label(g):
-        raise SmashgError(f"the dataset has no clip of gesture {g!r}")
-    return [g]
+STANDARDIZER_DEFAULTS = {"per": "shared", "fit_on": "frames", "constant": "fix"}
+#: the study's code: a StandardScaler per gesture, fitted on the inputs of its pairs
+STUDY_STANDARDIZER = {"per": "label", "fit_on": "inputs", "constant": "sklearn"}
 
 
-def normalize_label(name: str) -> str:
-    """Accept 'thumbs-up', "let's-drink", 'OK' for thumbs_up, lets_drink, ok."""
-    return str(name).strip().lower().replace("'", "").replace("-", "_").replace(" ", "_")
+def standardizer_settings(settings: dict | None) -> dict:
+    """Defaults filled in and checked: ``per`` shared | label, ``fit_on`` frames | inputs,
+    ``constant`` fix | sklearn (see :meth:`Standardizer.fit`)."""
+    out = {**STANDARDIZER_DEFAULTS, **dict(settings or {})}
+    unknown = set(out) - set(STANDARDIZER_DEFAULTS)
+    if unknown:
+        raise ConfigError(f"unknown standardizer setting(s) {', '.join(sorted(unknown))}; known: {', '.join(STANDARDIZER_DEFAULTS)}")
+    choices = {"per": ("shared", "label"), "fit_on": ("frames", "inputs"), "constant": ("fix", "sklearn")}
+    for key, allowed in choices.items():
+        if out[key] not in allowed:
+            raise ConfigError(f"standardizer.{key} must be one of {', '.join(allowed)}, got {out[key]!r}")
+    return out
+
+
+def fit_standardizer(states: list[np.ndarray], settings: dict | None = None) -> Standardizer:
+    """A :class:`Standardizer` from (T, D) trajectories (NaN rows = dropped frames): on all
+    valid frames (``fit_on="frames"``), or only on the inputs of valid pairs, the frames with
+    a valid successor (``fit_on="inputs"``, as the study's code did)."""
+    st = standardizer_settings(settings)
+    if st["fit_on"] == "inputs":
+        rows = transition_pairs(states)[0]
+    else:
+        rows = np.concatenate(states)
+        rows = rows[np.isfinite(rows).all(axis=1)]
+    if not len(rows):
+        raise SmashgError("no valid frame to fit the standardiser on")
+    return Standardizer.fit(rows, constant=st["constant"])
 
 
 def fit_models(
@@ -40,24 +58,29 @@ def fit_models(
     train_idx: list[int] | None = None,
     progress=None,
     trainer: dict | None = None,
+    standardizer: dict | None = None,
 ) -> dict[str, GestureModel]:
     """Fit a model per gesture on the training clips ``train_idx`` (default: all).
 
-    One :class:`Standardizer` is fitted on the training frames of every gesture and shared by
-    all models, so their fields live in one space (needed to compare them, e.g. to recognise
-    a gesture by the model that explains it best).
+    By default one :class:`Standardizer` is fitted on the training frames of every gesture and
+    shared by all models, so their fields live in one space (their vector fields can be drawn
+    in one plane); ``standardizer={"per": "label"}`` fits one per gesture instead (the pooled
+    "all" model then gets its own, on all its clips), ``fit_on`` and ``constant`` choose what
+    it is fitted on and how constant features are treated (:func:`fit_standardizer`).
+    :data:`STUDY_STANDARDIZER` is the study's code.
     """
+    st = standardizer_settings(standardizer)
     cls = model_class(model_name)
     spec = spec if dataset.kind == "hand" else None
     states = dataset_states(dataset, spec)
     train_idx = list(range(len(dataset.clips))) if train_idx is None else list(train_idx)
-    frames = np.concatenate([states[i] for i in train_idx])
-    std = Standardizer.fit(frames[np.isfinite(frames).all(axis=1)])
+    shared = fit_standardizer([states[i] for i in train_idx], st) if st["per"] == "shared" else None
     models = {}
     for g in gestures:
         idx = [i for i in train_idx if g == ALL or dataset.clips[i].label == g]
         if not idx:
             raise SmashgError(f"no training clip of gesture {g!r}")
+        std = shared if shared is not None else fit_standardizer([states[i] for i in idx], st)
         settings = dict(trainer or {})
         if settings.get("log_dir"):  # "{gesture}" in the folder name is filled in per model
             settings["log_dir"] = str(settings["log_dir"]).replace("{gesture}", g)
@@ -72,6 +95,7 @@ def fit_models(
             "pairs": int(len(data.X)),
             "dataset": str(dataset.root) if dataset.root else None,
             "labels": list(dataset.labels),
+            "standardizer": st,
         }
         models[g] = GestureModel(dyn, std, g, spec.to_dict() if spec else None, info)
         if progress is not None:

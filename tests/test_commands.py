@@ -62,8 +62,9 @@ def test_train_on_generic_state_trajectories(tmp_path):
             y = np.cumsum(rng.normal(size=(20, 4)), axis=0) * (1 if label == "a" else -1)
             clips.append(Clip(f"{label}{i}", label, np.ones(20, bool), states=y, handedness="unknown"))
     save_dataset(Dataset(clips, ["a", "b"]), tmp_path / "states")
-    r = run(["smashg_torch.train", "gesture=all", f"data.path={tmp_path / 'states'}", "data.generate=false"], tmp_path)
+    r = run(["smashg_torch.train", "gesture=all", "pooled=true", f"data.path={tmp_path / 'states'}", "data.generate=false"], tmp_path)
     assert r.returncode == 0, r.stderr
+    assert sorted(p.name for p in (tmp_path / "checkpoints").iterdir()) == ["a", "all", "b"]
     meta = json.loads((tmp_path / "checkpoints" / "all" / "krr" / "model.json").read_text())
     assert meta["dim"] == 4 and meta["feature_spec"] is None
 

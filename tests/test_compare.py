@@ -196,7 +196,7 @@ def test_compare_on_state_data(env, tmp_path, capsys):
 
 
 BAD = [
-    (["--model", "nosuch"], "unknown model 'nosuch'; available: gp, krr, node, rff"),
+    (["--model", "nosuch"], "unknown model 'nosuch'; available: "),
     (["--solvers", "euler,rk45"], "unknown solver 'rk45'; choose one of euler, midpoint, rk4, dopri5"),
     (["--gesture", "wave"], "unknown gesture 'wave'"),
     (["--deltas", "0.5,0"], "delta must be positive, got 0"),

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from smashg_torch.data import Clip, Dataset, save_dataset
+from smashg_torch.data import Clip, Dataset, load_dataset, save_dataset
 from smashg_torch.data.synthetic import generate_dataset, write_builtin_dataset
 from smashg_torch.dynamics import MODEL_REGISTRY, register
 from smashg_torch.dynamics.krr import KRRDynamics
@@ -170,6 +170,11 @@ def test_command_writes_the_report(small_data, tmp_path):
         f"{g}_{i:03d}" for g in metrics["labels"] for i in range(3))
     assert (out / "confusion.png").stat().st_size > 5000
     assert "| **all** |" in (out / "metrics.md").read_text() and "folds: 2" in (out / "config.yaml").read_text()
+    rollouts = load_dataset(out / "rollouts")  # the scored rollouts, one per held-out clip, as hand clips
+    assert rollouts.kind == "hand" and len(rollouts.clips) == 18 and rollouts.labels == metrics["labels"]
+    folds = {r["name"]: r["fold"] for r in metrics["clips"]}
+    assert {c.name: c.provenance["fold"] for c in rollouts.clips} == folds
+    assert all(c.provenance["held_out_clip"] == c.name and c.provenance["model"] == "krr" for c in rollouts.clips)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["report"]  # Hydra leaves nothing behind
 
 
@@ -210,3 +215,36 @@ def test_leaderboard_reports_unavailable_models_as_skipped(tmp_path):
     entries = json.loads((tmp_path / "lb" / "leaderboard.json").read_text())
     assert entries[0]["status"] == "ok" and entries[0]["accuracy"] == 1.0
     assert (tmp_path / "lb" / "krr" / "metrics.json").is_file()
+
+
+def test_the_scored_rollouts_are_written_with_their_provenance(tmp_path):
+    ds = state_dataset()
+    res = cross_validate(ds, "krr", {"alpha": 0.01, "gamma": 0.1}, k=3, progress=False, rollouts=tmp_path / "rollouts")
+    out = load_dataset(tmp_path / "rollouts")
+    assert out.labels == ds.labels and sorted(c.name for c in out.clips) == sorted(c.name for c in ds.clips)
+    truth = {c.name: c for c in ds.clips}
+    rows = {r["name"]: r for r in res["clips"]}
+    for clip in out.clips:
+        held, row, p = truth[clip.name], rows[clip.name], clip.provenance
+        assert clip.label == held.label and clip.states.shape == held.states.shape and clip.mask.all()
+        np.testing.assert_allclose(clip.states[0], held.states[0], atol=1e-12)  # from the clip's own first frame
+        # the very rollout that was scored: its error against the held-out clip is the reported one
+        assert np.linalg.norm(clip.states - held.states, axis=1).mean() == pytest.approx(row["rollout"], rel=1e-9)
+        assert p["fold"] == row["fold"] and p["model"] == "krr" and p["held_out_clip"] == clip.name
+        assert p["model_params"] == {"alpha": 0.01, "gamma": 0.1} and p["source"] == "evaluate" and p["start_frame"] == 0
+        assert clip.name not in p["train_clips"] and p["train_clips"]
+    assert res["fold_assignments"][0]["held_out"] == sorted(c.name for c in out.clips if c.provenance["fold"] == 0)
+
+
+def test_diverged_rollouts_are_written_with_their_frames_masked(tmp_path):
+    @register("test_blowup2")
+    class Blowup(KRRDynamics):
+        def f(self, Z):
+            return 1e120 * np.asarray(Z)
+
+    try:
+        cross_validate(state_dataset(), "test_blowup2", k=2, progress=False, rollouts=tmp_path / "r")
+    finally:
+        MODEL_REGISTRY.pop("test_blowup2", None)
+    for clip in load_dataset(tmp_path / "r").clips:
+        assert clip.mask[0] and not clip.mask.all()

@@ -91,11 +91,26 @@ def plot_vector_fields(models: dict[str, GestureModel], pca: PCA, frames_by_labe
 
 
 def plot_synthesis(model: GestureModel, z: np.ndarray, pca: PCA, frames_by_label: dict[str, np.ndarray],
-                   train_z: list[np.ndarray], feature_names: list[str], path, n_features: int = 6) -> Path:
+                   train_z: list[np.ndarray], feature_names: list[str], path, n_features: int = 6,
+                   keypoints: np.ndarray | None = None) -> Path:
     """Figure 4: synthesised trajectories ``z`` (N, T, D) in the PCA plane, and the
-    ``n_features`` features that vary most in the gesture's training clips over time."""
-    fig = plt.figure(figsize=(15, 6))
-    gs = fig.add_gridspec(2, 1 + (n_features + 1) // 2, width_ratios=[2.2] + [1] * ((n_features + 1) // 2))
+    ``n_features`` features that vary most in the gesture's training clips over time; with
+    the syntheses' ``keypoints`` (N, T, 21, 3), a last column draws their first and last hands
+    (so a broken hand shows)."""
+    hands = keypoints is not None
+    fig = plt.figure(figsize=(15 + 2.6 * hands, 6))
+    cols = (n_features + 1) // 2
+    gs = fig.add_gridspec(2, 1 + cols + hands, width_ratios=[2.2] + [1] * cols + [1.1] * hands)
+    if hands:
+        for row, (t, which) in enumerate(((0, "first"), (-1, "last"))):
+            a = fig.add_subplot(gs[row, -1])
+            for i, kp in enumerate(keypoints):
+                draw_skeleton(a, kp[t] - kp[t, :1], color=f"C{i % 10}", lw=1)
+            a.set_aspect("equal")
+            a.invert_yaxis()
+            a.set_xticks([])
+            a.set_yticks([])
+            a.set_title(f"{which} hands (overlaid)", fontsize=9)
     ax = fig.add_subplot(gs[:, 0])
     _scatter(ax, pca, frames_by_label, alpha=0.2)
     for i, traj in enumerate(z):

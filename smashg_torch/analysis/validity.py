@@ -206,3 +206,16 @@ def markdown_table(rows: dict[str, dict]) -> str:
                      f"{fmt(s.get('ik_mm'))} | "
                      f"{fmt(s.get('consistency'))} |")
     return "\n".join(lines)
+
+
+def real_clips_validity(clips, ik: bool = True, hand="builtin") -> dict:
+    """:func:`validity_of` real hand clips (each against itself: the data's own jitter)."""
+    return validity_of([c.keypoints[c.mask] for c in clips], ik=ik, hand=hand)
+
+
+def synthesis_validity(syn, model, start_clips, ik: bool = True, hand="builtin") -> dict:
+    """:func:`validity_of` a :class:`~smashg_torch.synthesis.Synthesis` of hands, each
+    trajectory against the real clip it started from."""
+    by_name = {c.name: c.keypoints[c.mask] for c in start_clips}
+    refs = [by_name.get(s) for s in syn.starts]
+    return validity_of(list(syn.keypoints), model, list(syn.z), ik=ik, hand=hand, refs=refs)
