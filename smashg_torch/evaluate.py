@@ -144,6 +144,7 @@ def cross_validate(
     progress: bool = True,
     standardizer: dict | None = None,
     rollouts: str | Path | None = None,
+    validity: bool = True,
 ) -> dict:
     """Cross-validate ``model_name`` on ``dataset`` (see the module docstring); returns the
     JSON-able metrics (what ``metrics.json`` holds; non-finite values as None).
@@ -153,6 +154,8 @@ def cross_validate(
     temporary folder removed at the end. ``progress``: a tqdm bar over the folds (shown only
     on a terminal). ``standardizer``: settings for :func:`~smashg_torch.training.fit_standardizer`.
     ``rollouts``: a folder to write the scored rollouts to (see :func:`_rollout_clip`), or None.
+    ``validity``: for hand data, the hand validity (:mod:`smashg_torch.analysis.validity`) of
+    every scored rollout against its held-out clip, and of the held-out clips themselves.
     """
     t_start = time.perf_counter()
     fold_of, n_folds = assign_folds(dataset, folds)
@@ -167,7 +170,7 @@ def cross_validate(
 
     spec = (spec or FeatureSpec()) if dataset.kind == "hand" else None
     labels = list(dataset.labels)
-    rows, assignments, fit_seconds, kept = [], [], 0.0, []
+    rows, assignments, fit_seconds, kept, real_rows = [], [], 0.0, [], []
     user_log_dir = (trainer or {}).get("log_dir")
     with tempfile.TemporaryDirectory(prefix="smashg-evaluate-") as tmp:
         bar = tqdm(range(n_folds), desc=f"{model_name}: folds", unit="fold", disable=None if progress else True,
@@ -201,13 +204,27 @@ def cross_validate(
                     row["predicted"] = pred
                     row["scores"] = {g: float(s) for g, s in scores.items()}
                     rows.append(row)
-                    if rollouts is not None:
-                        kept.append(_rollout_clip(model, clip, t_first, traj, model_name, params, fold, dataset))
+                    if rollouts is not None or (validity and spec is not None):
+                        made = _rollout_clip(model, clip, t_first, traj, model_name, params, fold, dataset)
+                        kept.append(made)
+                        if validity and spec is not None:
+                            from .analysis import validity as V
+
+                            real_kp = clip.keypoints[clip.mask]
+                            row["validity"] = V.trajectory_validity(made.keypoints[made.mask], model, traj, ref=real_kp)
+                            real_rows.append(V.trajectory_validity(real_kp))
                 done = [r["predicted"] == r["label"] for r in rows]
                 bar.set_postfix(accuracy=f"{np.mean(done):.0%}")
         finally:
             bar.close()
     rows.sort(key=lambda r: (labels.index(r["label"]), r["name"]))
+    valid_summary = None
+    if real_rows:
+        from .analysis import validity as V
+
+        synth = V.summarise([r["validity"] for r in rows if "validity" in r])
+        real = V.summarise(real_rows)
+        valid_summary = {"rollouts": synth, "real": real, "compare": V.compare(synth, real)}
     if rollouts is not None:
         from .data.dataset import save_dataset
 
@@ -236,6 +253,7 @@ def cross_validate(
         },
         "per_gesture": {g: _aggregate([r for r in rows if r["label"] == g], k) for g in labels},
         "overall": _aggregate(rows, k),
+        "validity": valid_summary,
         "clips": rows,
         "fold_assignments": assignments,
         "timing": {
@@ -316,6 +334,23 @@ clip's own first frame, as many steps as the clip has.
 {confusion_markdown(result)}
 
 ![confusion matrix](confusion.png)
+{validity_markdown(result)}"""
+
+
+def validity_markdown(result: dict) -> str:
+    v = result.get("validity")
+    if not v:
+        return ""
+    from .analysis.validity import markdown_table
+
+    return f"""
+## Hand validity of the rollouts
+
+Each scored rollout against its held-out clip (palm rigidity and bone-length change in mm,
+the IK fit's joint-limit violation, `encode(decode(z))` mismatch), beside the held-out clips
+themselves (the data's own jitter):
+
+{markdown_table({"held-out clips": v["real"], "rollouts": v["rollouts"]})}
 """
 
 
@@ -352,7 +387,8 @@ def run(cfg: DictConfig, echo: bool = True) -> dict:
     result = cross_validate(dataset, cfg.model.name, params, spec, trainer, cfg.folds, cfg.k, cfg.recognition,
                             progress=cfg.get("progress", True),
                             standardizer=OmegaConf.to_container(st, resolve=True) if st is not None else None,
-                            rollouts=Path(cfg.out) / "rollouts" if cfg.get("rollouts", True) else None)
+                            rollouts=Path(cfg.out) / "rollouts" if cfg.get("rollouts", True) else None,
+                            validity=bool(cfg.get("validity", True)))
     files = write_report(result, cfg.out, OmegaConf.to_yaml(cfg, resolve=True))
     if echo:
         print(f"\n{metrics_table(result)}\n\n{summary_line(result)}\nwrote {files['metrics'].parent}/"

@@ -113,6 +113,13 @@ def parse_args(argv=None):
     p.add_argument("--starts", default=None, metavar="FILE.npz",
                    help="start from the states in FILE.npz: raw states (N, D) or hand keypoints (N, 21, 3)")
     p.add_argument("--no-plot", action="store_true", help="write no rollout.png")
+    p.add_argument("--noise", default="free", choices=("free", "span"),
+                   help="start noise (size --sigma, standardised units): free = N(0, sigma^2) on every feature the "
+                        "standardiser leaves free; span = along the directions the gesture's frames vary in (default: free)")
+    p.add_argument("--project", default="none", choices=("none", "bones"),
+                   help="bones: every output hand keeps the start clip's bone lengths, the dynamics give the directions (default: none)")
+    p.add_argument("--no-validity", action="store_true",
+                   help="skip the hand-validity check (palm rigidity, bone lengths, IK joint limits, encode/decode consistency)")
     p.set_defaults(n=None)
     p.add_argument("--solver", default="euler", help=f"ODE solver: {', '.join(SOLVERS)} (default: euler)")
     p.add_argument("--delta", type=float, default=1.0, help="time between output frames, in frames of the training data (default: 1)")
@@ -461,7 +468,24 @@ def run(args, argv=None) -> Path:
         files = "rollout.png and rollout.json" if config["files"]["plot"] else "rollout.json"
         print(f"wrote {config['n']} trajectories of {args.steps + 1} frames (t = 0 .. {config['duration']:g}) to "
               f"{where}/trajectories, {files}" + (f" ({g})" if several else ""))
+        if config.get("validity"):
+            print(validity_line(config["validity"]))
     return out
+
+
+def validity_line(v: dict) -> str:
+    """One line: the syntheses' hand validity, beside the real start clips' where known."""
+    s, r = v["synthesis"], v.get("real") or {}
+
+    def both(key, unit, fmt="{:.1f}"):
+        text = fmt.format(s[key]) + unit
+        return text + (f" (real {fmt.format(r[key])}{unit})" if key in r else "")
+
+    parts = [f"palm rigidity {both('palm_mm', ' mm')}", f"bone-length change {both('bone_mm', ' mm')}"]
+    if "limit_deg" in s:
+        parts.append(f"IK joint limits {both('limit_deg', ' deg')}")
+    parts.append(f"encode/decode mismatch {s.get('consistency', float('nan')):.1g}")
+    return "hand validity: " + ", ".join(parts)
 
 
 def _roll(setup: Setup, args, argv, given: list[Clip] | None, out: Path) -> tuple[Dataset, dict, tuple | None]:
@@ -476,8 +500,16 @@ def _roll(setup: Setup, args, argv, given: list[Clip] | None, out: Path) -> tupl
     n = len(starts) if args.n is None and source in ("clips", "starts_file") else (5 if args.n is None else args.n)
     t0 = time.perf_counter()
     syn = synthesize(model, starts, n=n, sigma=args.sigma, steps=args.steps, delta=args.delta, seed=args.seed,
-                     solver=args.solver, rtol=args.rtol, atol=args.atol)
+                     solver=args.solver, rtol=args.rtol, atol=args.atol, noise=getattr(args, "noise", "free"),
+                     project=getattr(args, "project", "none"))
     seconds = time.perf_counter() - t0
+    validity = None
+    if syn.keypoints is not None and not getattr(args, "no_validity", False) and np.isfinite(syn.keypoints).all():
+        from .analysis import validity as V
+
+        real = V.real_clips_validity([c for c in starts if len(c) > 1]) if source != "starts_file" else None
+        synth = V.synthesis_validity(syn, model, starts)
+        validity = {"synthesis": synth, "real": real, "compare": V.compare(synth, real) if real else None}
     fps = float(setup.starts[0].fps)
     ds = syn.to_dataset(fps=fps, model_name=args.model)
     ds.description = f"{args.model} rollout of {setup.gesture!r}: {args.solver}, delta={args.delta:g}, {args.steps} steps"
@@ -530,6 +562,9 @@ def _roll(setup: Setup, args, argv, given: list[Clip] | None, out: Path) -> tupl
             "max_abs_z": float(np.abs(syn.z).max()) if np.isfinite(syn.z).all() else float("inf"),
             "integration_seconds": seconds,
         },
+        "noise": syn.noise,
+        "project": syn.project,
+        "validity": validity,
     }
     plot = None
     if not args.no_plot:

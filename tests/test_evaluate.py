@@ -18,7 +18,7 @@ from smashg_torch.evaluate import assign_folds, cross_validate
 
 ROOT = Path(__file__).resolve().parents[1]
 KEYS = {"version", "dataset", "kind", "units", "labels", "model", "folds", "leave_one_out", "k", "recognition",
-        "per_gesture", "overall", "clips", "fold_assignments", "timing", "machine"}
+        "per_gesture", "overall", "clips", "fold_assignments", "timing", "machine", "validity"}
 CLIP_KEYS = {"name", "label", "fold", "one_step", "one_step_static", "k_step", "horizon", "rollout", "dtw", "final",
              "predicted", "scores"}
 
@@ -97,6 +97,17 @@ def test_metrics_have_the_documented_keys_and_k_step_grows(loo):
     assert h[-1] > h[0] and all(b >= 0.95 * a for a, b in zip(h, h[1:]))
     t = loo["timing"]
     assert t["models_fitted"] == 24 and t["fit_seconds_per_model"] > 0
+
+
+def test_rollouts_are_scored_for_hand_validity(loo):
+    v = loo["validity"]
+    assert v["rollouts"]["n"] == v["real"]["n"] == len(loo["clips"])
+    assert all("validity" in row for row in loo["clips"])
+    # the held-out clips carry the generator's jitter; the rollouts keep the palm within a few times it
+    assert 0.5 < v["real"]["palm_mm"] < 10
+    assert v["rollouts"]["palm_mm"] < 3 * v["real"]["palm_mm"]
+    assert v["rollouts"]["consistency"] < 1e-6
+    assert v["compare"]["palm_mm"]["ratio"] == pytest.approx(v["rollouts"]["palm_mm"] / v["real"]["palm_mm"])
 
 
 def test_generic_state_datasets_work():

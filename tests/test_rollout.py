@@ -161,6 +161,11 @@ def test_rollout_output_round_trips_with_shapes_and_provenance(env, tmp_path, ca
     assert cfg["model_params"]["gamma"] == 0.01 and cfg["start_source"] == "train_clips" and cfg["dim"] == 63
     assert cfg["command"].startswith("python -m smashg_torch.rollout --gesture OK")
     assert (out / "rollout.png").stat().st_size > 1000
+    # every synthesis is checked for being a hand, beside the real start clips
+    v = cfg["validity"]
+    assert v["synthesis"]["n"] == 3 and v["synthesis"]["consistency"] < 1e-6 and v["real"]["palm_mm"] > 0
+    assert v["synthesis"]["palm_mm"] < 3 * v["real"]["palm_mm"]
+    assert "hand validity: palm rigidity" in stdout
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporary folder left
     # running again replaces the earlier output; a folder that is not one is refused
     assert run_main(["--gesture", "ok", "--n", "2", "--steps", "3", "--checkpoints", env / "ckpt", "--data", env / "hand", "--out", out], capsys)[0] == 0
