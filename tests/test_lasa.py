@@ -177,3 +177,27 @@ def test_the_real_development_shapes():
         clips = ds.by_label(shape)
         assert len(clips) == 7 and all(c.states.shape == (100, 2) for c in clips), shape
         assert all(np.abs(c.states[-1]).max() < 1e-6 for c in clips), shape
+
+
+def test_benchmark_runs_on_small_files(source, tmp_path, capsys):
+    from importlib import util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "experiments" / "lasa_benchmark.py"
+    spec = util.spec_from_file_location("lasa_benchmark", path)
+    bench = util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    out = tmp_path / "bench"
+    code = bench.main(["--models", "krr", "--shapes", "heee", "--folds", "2", "--every", "50", "--source", str(source[0]),
+                       "--out", str(out), "--no-progress"])
+    stdout = capsys.readouterr().out
+    assert code == 0
+    assert "| krr (study baseline) | " in stdout and "| krr | " in stdout
+    assert {p.name for p in out.iterdir()} == {"summary.md", "per_shape.csv", "results.json", "lasa_rollouts.png"}
+    import json
+
+    record = json.loads((out / "results.json").read_text())
+    assert record["summary"]["krr"]["ratio_heldout"] == pytest.approx(1.0)  # krr's config is the study's
+    assert len(record["per_demo"]["baseline"]["heee"]["heldout"]) == 7
+    assert bench.main(["--models", "nosuch", "--source", str(source[0]), "--out", str(out)]) == 2
+    assert bench.main(["--folds", "9", "--source", str(source[0]), "--out", str(out)]) == 2
