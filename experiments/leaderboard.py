@@ -2,12 +2,19 @@
 
     python experiments/leaderboard.py                          (krr, rff, gp, node; 3 folds)
     python experiments/leaderboard.py --models krr,gp --folds 9 trainer.max_epochs=100
+    python -m smashg_torch.data.lasa --out data/lasa && python experiments/leaderboard.py --data data/lasa --models krr --folds 7 --out runs/leaderboard_lasa
 
 Runs ``smashg_torch.evaluate`` in-process for every model (the same configs, so any extra
 ``key=value`` Hydra override applies to all), writes each report to ``OUT/<model>/`` and
 prints one markdown row per model, for the README; the table also goes to
 ``OUT/leaderboard.md`` and ``OUT/leaderboard.json``. A model that is not available yet (no
 implementation or no ``configs/model/<name>.yaml``) is listed as skipped.
+
+``--data`` may be any dataset folder, e.g. the LASA development shapes (a ``state`` dataset in
+mm, ``smashg_torch.data.lasa``); only the default folder is filled with the built-in data when
+absent, any other must exist. (On LASA the evaluation is ``smashg_torch.evaluate``'s: one
+model per shape, recognition among all shapes; ``experiments/lasa_benchmark.py`` is the
+per-shape LASA benchmark against the study's kernel ridge.)
 """
 from __future__ import annotations
 
@@ -25,6 +32,7 @@ from smashg_torch.evaluate import compose_config, run  # noqa: E402
 from smashg_torch.fileio import atomic_write  # noqa: E402
 
 DEFAULT_MODELS = "krr,rff,gp,node"
+DEFAULT_DATA = "data/builtin"
 
 
 def parse_args(argv=None):
@@ -33,7 +41,8 @@ def parse_args(argv=None):
     p.add_argument("--models", default=DEFAULT_MODELS, help=f"comma-separated model names (default: {DEFAULT_MODELS})")
     p.add_argument("--folds", type=int, default=3, help="cross-validation folds (default: 3; 0 for leave-one-clip-out)")
     p.add_argument("--k", type=int, default=5, help="horizon of the k-step error (default: 5)")
-    p.add_argument("--data", default="data/builtin", help="dataset folder; the built-in data is made there if absent")
+    p.add_argument("--data", default=DEFAULT_DATA,
+                   help=f"dataset folder (default: {DEFAULT_DATA}, where the built-in data is made if absent; any other folder must exist)")
     p.add_argument("--out", default="runs/leaderboard", help="output folder (default: runs/leaderboard)")
     p.add_argument("overrides", nargs="*", help="extra Hydra overrides for every model, e.g. trainer.max_epochs=50")
     return p.parse_args(argv)
@@ -82,6 +91,11 @@ def main(argv=None) -> int:
     if args.folds == 1 or args.folds < 0:
         print(f"error: --folds must be 0 (leave-one-clip-out) or >= 2, got {args.folds}", file=sys.stderr)
         return 2
+    generate = Path(args.data) == Path(DEFAULT_DATA)
+    if not generate and not (Path(args.data) / "dataset.json").is_file():
+        print(f"error: {args.data}: no dataset here (no dataset.json); make one first, e.g. "
+              f"python -m smashg_torch.data.lasa --out {args.data}", file=sys.stderr)
+        return 2
     out = Path(args.out)
     folds = "null" if args.folds == 0 else str(args.folds)
     entries = []
@@ -94,7 +108,7 @@ def main(argv=None) -> int:
             continue
         t0 = time.perf_counter()
         try:
-            cfg = compose_config([f"model={name}", f"folds={folds}", f"k={args.k}", f"data.path={args.data}",
+            cfg = compose_config([f"model={name}", f"folds={folds}", f"k={args.k}", f"data.path={args.data}", f"data.generate={str(generate).lower()}",
                                   f"out={out / name}", *args.overrides])
             result = run(cfg, echo=False)
         except SmashgError as exc:

@@ -201,3 +201,20 @@ def test_benchmark_runs_on_small_files(source, tmp_path, capsys):
     assert len(record["per_demo"]["baseline"]["heee"]["heldout"]) == 7
     assert bench.main(["--models", "nosuch", "--source", str(source[0]), "--out", str(out)]) == 2
     assert bench.main(["--folds", "9", "--source", str(source[0]), "--out", str(out)]) == 2
+
+
+def test_leaderboard_reads_a_lasa_folder(source, tmp_path, capsys):
+    from importlib import util
+    from pathlib import Path
+
+    data = tmp_path / "lasa"
+    code, _, err = run_main(main, ["--out", data, "--shapes", "CShape,heee", "--every", "50", "--source", source[0]], capsys)
+    assert code == 0, err
+    spec = util.spec_from_file_location("leaderboard", Path(__file__).resolve().parents[1] / "experiments" / "leaderboard.py")
+    board = util.module_from_spec(spec)
+    spec.loader.exec_module(board)
+    assert board.main(["--models", "krr", "--folds", "2", "--data", str(data), "--out", str(tmp_path / "lb")]) == 0
+    assert "| krr | " in (tmp_path / "lb" / "leaderboard.md").read_text()
+    # a folder that is not there is an error, not a place to write the built-in hand data
+    assert board.main(["--models", "krr", "--data", str(tmp_path / "none"), "--out", str(tmp_path / "lb2")]) == 2
+    assert not (tmp_path / "none").exists()
