@@ -5,8 +5,9 @@ import pytest
 import torch
 
 from smashg_torch.dynamics import GestureModel, Standardizer, TrainData, integrate, load_model, model_class
-from smashg_torch.dynamics.gp import (GPDynamics, GPField, _batched, _gp_settings, _make_exact, _make_variational,
-                                      exact_neg_mll, sparse_neg_elbo)
+from smashg_torch.dynamics.gp import (NOISE_MIN, GPDynamics, GPField, _batched, _gp_settings, _make_exact,
+                                      _make_variational, exact_neg_mll, neg_log_prior, sparse_neg_elbo)
+from smashg_torch.dynamics.krr import KRRDynamics
 from smashg_torch.errors import ConfigError
 
 D = 3
@@ -178,6 +179,11 @@ def test_log_likelihood_recognises_the_field(exact, data):
     ({"lr": -0.1}, "lr must be a positive number"),
     ({"init_noise": 0}, "init_noise must be a positive number"),
     ({"validate": "yes"}, "validate must be true or false"),
+    ({"noise_floor": 1e-6}, "noise_floor must be at least 0.0001"),
+    ({"noise_floor": 0}, "noise_floor must be a positive number"),
+    ({"lengthscale_prior": 0}, "lengthscale_prior must be a positive number"),
+    ({"lengthscale_prior_sd": -1}, "lengthscale_prior_sd must be a positive number"),
+    ({"outputscale_prior_sd": 0}, "outputscale_prior_sd must be a positive number"),
 ])
 def test_bad_parameters(kw, msg):
     with pytest.raises(ConfigError, match=msg):
@@ -236,3 +242,57 @@ def test_field_exports_to_onnx(exact, sparse):
         sess = ort.InferenceSession(buf.getvalue())
         feeds = {i.name: Z for i in sess.get_inputs() if i.name == "z"}
         np.testing.assert_allclose(sess.run(None, feeds)[0], model.f(Z), atol=1e-10)
+
+
+def test_prior_is_lognormal_per_output():
+    """The MAP term: independent log-normal priors on each output's lengthscales and outputscale."""
+    g = torch.Generator().manual_seed(1)
+    gp, _ = _make_exact(torch.randn(10, D, dtype=torch.float64, generator=g), torch.zeros(D, 10, dtype=torch.float64), D)
+    gp = gp.double()
+    ls = 0.5 + 3 * torch.rand(D, 1, D, dtype=torch.float64, generator=g)
+    os_ = 0.2 + torch.rand(D, dtype=torch.float64, generator=g)
+    gp.covar_module.base_kernel.lengthscale, gp.covar_module.outputscale = ls, os_
+    ls, os_ = gp.covar_module.base_kernel.lengthscale.detach(), gp.covar_module.outputscale.detach()  # as stored
+    f64 = lambda v: torch.tensor(v, dtype=torch.float64)  # noqa: E731
+    ref = -(torch.distributions.LogNormal(f64(np.log(2.5)), f64(0.3)).log_prob(ls.reshape(D, D)).sum(-1)
+            + torch.distributions.LogNormal(f64(0.0), f64(0.7)).log_prob(os_))
+    torch.testing.assert_close(neg_log_prior(gp, D, 2.5, 0.3, 0.7), ref, rtol=0, atol=1e-12)
+    torch.testing.assert_close(neg_log_prior(gp, D, None, 0.3, None), torch.zeros(D, dtype=torch.float64))
+
+
+def wobbly_clips(seed, n, T=30, noise=0.0005, wobble=0.08):
+    """Nearly noise-free clips of a contracting spiral, each with its own smooth deviation (like
+    demonstrations of one shape by a person): an unregularised GP explains each clip's wiggles
+    by short lengthscales and almost no noise, and generalises worse to a new clip."""
+    rng = np.random.default_rng(seed)
+    c, s = np.cos(0.25), np.sin(0.25)
+    A = 0.9 * np.array([[c, -s], [s, c]])
+    out = []
+    for _ in range(n):
+        z = [np.array([2.0, 0.0]) + 0.3 * rng.normal(size=2)]
+        w, ph = 2 * rng.normal(size=(2, 2)), rng.uniform(0, 2 * np.pi, size=2)
+        for _ in range(T - 1):
+            z.append(A @ z[-1] + wobble * np.sin(w @ z[-1] + ph) + noise * rng.normal(size=2))
+        out.append(np.array(z))
+    return out
+
+
+def test_noise_floor_and_prior_stop_memorising():
+    train = TrainData.from_trajectories(wobbly_clips(0, 4), trainer=TRAINER)
+    test = TrainData.from_trajectories(wobbly_clips(100, 3))
+
+    def rmse(model, d):
+        return np.sqrt(((d.X + model.f(d.X) - d.Y) ** 2).mean())
+
+    reg = GPDynamics(method="exact").fit(train)  # the defaults: noise floor and priors
+    free = GPDynamics(method="exact", noise_floor=NOISE_MIN, lengthscale_prior=None, outputscale_prior_sd=None).fit(train)
+    krr = KRRDynamics().fit(train)
+    # the learned noise respects the floor; without it the likelihood takes far less noise
+    assert (reg.arrays()["noise"] >= reg.noise_floor).all()
+    assert (free.arrays()["noise"] < reg.noise_floor).all()
+    # the unregularised GP memorises: far better on its training clips than on new ones
+    assert rmse(free, test) > 1.5 * rmse(free, train)
+    # the regularised one generalises better than it, and is close to kernel ridge (whose very long
+    # lengthscale suits this nearly linear field: 0.0559 against 0.0506)
+    assert rmse(reg, test) < rmse(free, test)
+    assert rmse(reg, test) < 1.2 * rmse(krr, test)

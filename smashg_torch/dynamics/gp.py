@@ -38,7 +38,7 @@ from .field import VectorField
 METHODS = ("exact", "variational", "auto")
 #: lower bounds (in standardised input / target units) that keep the fit well posed
 LENGTHSCALE_MIN = 0.05
-NOISE_MIN = 1e-4
+NOISE_MIN = 1e-4  # the smallest ``noise_floor`` accepted
 JITTER = 1e-6  # added to K_ZZ of the sparse GP (gpytorch's float64 default)
 #: Adam epochs when ``epochs`` is None: full-batch steps (exact) or passes over the pairs (variational)
 DEFAULT_EPOCHS = {"exact": 60, "variational": 20}
@@ -186,7 +186,7 @@ def _kernel_parts(D: int, din: int):
     return mean, covar
 
 
-def _make_exact(x: torch.Tensor, t: torch.Tensor, D: int):
+def _make_exact(x: torch.Tensor, t: torch.Tensor, D: int, noise_floor: float = NOISE_MIN):
     import gpytorch
 
     class BatchExactGP(gpytorch.models.ExactGP):
@@ -197,11 +197,11 @@ def _make_exact(x: torch.Tensor, t: torch.Tensor, D: int):
         def forward(self, x):
             return gpytorch.distributions.MultivariateNormal(self.mean_module(x), self.covar_module(x))
 
-    lik = _likelihood(D)
+    lik = _likelihood(D, noise_floor)
     return BatchExactGP(_batched(x, D), t, lik), lik
 
 
-def _make_variational(Z: torch.Tensor, D: int, jitter: float):
+def _make_variational(Z: torch.Tensor, D: int, jitter: float, noise_floor: float = NOISE_MIN):
     import gpytorch
 
     class BatchSparseGP(gpytorch.models.ApproximateGP):
@@ -214,14 +214,16 @@ def _make_variational(Z: torch.Tensor, D: int, jitter: float):
         def forward(self, x):
             return gpytorch.distributions.MultivariateNormal(self.mean_module(x), self.covar_module(x))
 
-    return BatchSparseGP(Z), _likelihood(D)
+    return BatchSparseGP(Z), _likelihood(D, noise_floor)
 
 
-def _likelihood(D: int):
+def _likelihood(D: int, noise_floor: float = NOISE_MIN):
+    """Gaussian noise per output, constrained above ``noise_floor`` (standardised-target units,
+    i.e. a fraction of each output's step variance)."""
     import gpytorch
     from gpytorch.constraints import GreaterThan
 
-    return gpytorch.likelihoods.GaussianLikelihood(batch_shape=torch.Size([D]), noise_constraint=GreaterThan(NOISE_MIN))
+    return gpytorch.likelihoods.GaussianLikelihood(batch_shape=torch.Size([D]), noise_constraint=GreaterThan(noise_floor))
 
 
 def _batched(x: torch.Tensor, D: int) -> torch.Tensor:
@@ -257,15 +259,37 @@ def _gp_settings():
     return stack
 
 
-class _Wrapped(torch.nn.Module):
-    """gp + likelihood as one module for Lightning; ``y_mean``/``y_scale`` standardise targets."""
+def _lognormal_nlp(v: torch.Tensor, median: float, sigma: float) -> torch.Tensor:
+    """Negative log density of a log-normal prior (median ``median``, log-sd ``sigma``) at ``v``."""
+    lv = v.log()
+    return lv + 0.5 * ((lv - math.log(median)) / sigma) ** 2 + math.log(sigma) + 0.5 * _LOG_2PI
 
-    def __init__(self, gp, likelihood, y_mean, y_scale, num_data, exact):
+
+def neg_log_prior(gp, D: int, ls_median: float | None, ls_sigma: float, os_sigma: float | None) -> torch.Tensor:
+    """(D,) negative log prior density of each output GP's hyperparameters: independent
+    log-normal priors on the ARD lengthscales (median ``ls_median``, log-sd ``ls_sigma``;
+    none if ``ls_median`` is None) and on the outputscale (median 1, the standardised target
+    variance, log-sd ``os_sigma``; none if None)."""
+    kern = gp.covar_module
+    out = torch.zeros(D, dtype=kern.outputscale.dtype, device=kern.outputscale.device)
+    if ls_median is not None:
+        out = out + _lognormal_nlp(kern.base_kernel.lengthscale.reshape(D, -1), ls_median, ls_sigma).sum(-1)
+    if os_sigma is not None:
+        out = out + _lognormal_nlp(kern.outputscale.reshape(D), 1.0, os_sigma)
+    return out
+
+
+class _Wrapped(torch.nn.Module):
+    """gp + likelihood as one module for Lightning; ``y_mean``/``y_scale`` standardise targets;
+    ``prior``: (ls_median, ls_sigma, os_sigma) of :func:`neg_log_prior`."""
+
+    def __init__(self, gp, likelihood, y_mean, y_scale, num_data, exact, prior=(None, 1.0, None)):
         super().__init__()
         self.gp, self.likelihood = gp, likelihood
         self.register_buffer("y_mean", torch.as_tensor(y_mean, dtype=_DT))
         self.register_buffer("y_scale", torch.as_tensor(y_scale, dtype=_DT))
         self.num_data, self.exact = num_data, exact
+        self.prior = tuple(prior)
 
     def targets(self, x, y):
         return ((y - x - self.y_mean) / self.y_scale).T                    # (D, B)
@@ -367,7 +391,8 @@ def sparse_neg_elbo(gp, likelihood, x: torch.Tensor, t: torch.Tensor, num_data: 
 
 
 def _gp_loss(module: _Wrapped, batch) -> torch.Tensor:
-    """Training: negative exact MLL (or ELBO) per pair, summed over outputs. Validation
+    """Training: negative exact MLL (or ELBO) plus the hyperparameter prior's negative log
+    density, per pair, summed over outputs. Validation
     (module in eval mode): negative predictive log density of the held-out pairs."""
     import gpytorch
 
@@ -378,10 +403,12 @@ def _gp_loss(module: _Wrapped, batch) -> torch.Tensor:
     with _gp_settings(), warnings.catch_warnings():
         warnings.filterwarnings("ignore", category=gpytorch.utils.warnings.NumericalWarning)
         if module.training:
+            # MAP: the prior's negative log density, per training pair like the objectives
+            nlp = neg_log_prior(module.gp, D, *module.prior) / module.num_data
             if module.exact:
                 module.gp.set_train_data(xb, t, strict=False)  # the full batch, for validation's posterior
-                return exact_neg_mll(module.gp, module.likelihood, x, t).sum()
-            return sparse_neg_elbo(module.gp, module.likelihood, x, t, module.num_data).sum()
+                return (exact_neg_mll(module.gp, module.likelihood, x, t) + nlp).sum()
+            return (sparse_neg_elbo(module.gp, module.likelihood, x, t, module.num_data) + nlp).sum()
         pred = module.likelihood(module.gp(xb))
         var = pred.variance
         return 0.5 * (_LOG_2PI + var.log() + (t - pred.mean) ** 2 / var).sum(0).mean()
@@ -400,18 +427,45 @@ class GPDynamics(DynamicsModel):
     the hyperparameters (None: 60 full-batch steps for exact, 20 passes for variational);
     ``lr``: Adam's learning rate (None: the trainer's ``lr``); ``init_lengthscale``: initial
     lengthscale in standardised units (None: sqrt(D)); ``init_noise``: initial noise variance
-    as a fraction of each output's step variance;
+    as a fraction of each output's step variance (raised to twice ``noise_floor``);
     ``batch_size``: minibatch of the sparse GP's ELBO (None: the trainer's ``batch_size``);
     ``validate``: early stopping on the predictive density of held-out clips (the trainer's
     ``val_clips``, or the given validation clips); False (default): every clip trains, the
     marginal likelihood (ELBO) itself is the criterion and the best epoch's is kept;
     ``threads``: torch threads while fitting (None: leave torch's setting; 1 is fastest for
     these many small factorisations on a small machine). The GP always trains in float64.
+
+    Regularisation (the hyperparameters are MAP estimates, not maximum likelihood):
+    ``noise_floor``: lower bound (gpytorch ``GreaterThan``) on each output's noise variance as a
+    fraction of its step variance (the targets are standardised), the noise starting at
+    ``max(init_noise, 2 * noise_floor)``; ``lengthscale_prior``: median of a log-normal prior
+    on every ARD lengthscale, in units of sqrt(D) like the initial lengthscale (None: no prior),
+    with log-sd ``lengthscale_prior_sd``; ``outputscale_prior_sd``: log-sd of a log-normal prior
+    of median 1 on the outputscale (None: none). The prior's negative log density is added to
+    the objective per training pair, as gpytorch's marginal likelihood does.
+
+    Why: fitted by maximum likelihood on human demonstrations (LASA handwriting, a few smooth
+    demos per shape), the noise went to ~0 and the lengthscales short: the GP interpolated its
+    training demos and a rollout from a new demo's start could leave them. The defaults
+    (``noise_floor=0.5``, ``lengthscale_prior=2.0``, ``lengthscale_prior_sd=0.25``, no
+    outputscale prior) were chosen only on an inner split of the training demos of 20 LASA
+    development shapes (per shape: fit on 5 of demos 0-5, DTW of the rollout on the 6th, one
+    inner fold per shape; demo 6 and the other LASA shapes never looked at;
+    ``experiments/tune_gp.py inner --offsets 0``). Mean (median) DTW over the shapes, mm/step:
+    kernel ridge 3.84 (2.71); the unregularised GP 11.80 (2.76); noise floor only 0.1: 7.09,
+    0.3: 4.53; lengthscale prior only: 11.5-12.1; floor 0.3 with prior 1.41/0.5: 3.60,
+    2.0/0.25: 2.92 (1.47), 3.0/0.25: 2.74 (1.51); floor 0.5 with prior 2.0/0.25: 2.40 (1.52),
+    the best tried. ``noise_floor=1e-4, lengthscale_prior=None`` is the old, unregularised GP.
+    Checked once afterwards (not used to choose): fit on demos 0-5, rollout DTW on held-out demo
+    6 / on the training demos, mean over the 20 shapes: regularised GP 3.99 / 1.96, the old GP
+    13.62 / 1.75, kernel ridge 5.53 / 3.91 (``experiments/tune_gp.py outer``).
     """
 
     def __init__(self, method: str = "auto", max_exact: int = 800, inducing: int = 128, epochs: int | None = None,
                  lr: float | None = 0.1, init_lengthscale: float | None = None, init_noise: float = 0.1,
-                 batch_size: int | None = None, validate: bool = False, threads: int | None = 1):
+                 batch_size: int | None = None, validate: bool = False, threads: int | None = 1,
+                 noise_floor: float = 0.5, lengthscale_prior: float | None = 2.0,
+                 lengthscale_prior_sd: float = 0.25, outputscale_prior_sd: float | None = None):
         if method not in METHODS:
             raise ConfigError(f"gp: unknown method {method!r}; choose one of {', '.join(METHODS)}")
         self.method = method
@@ -426,6 +480,12 @@ class GPDynamics(DynamicsModel):
         if not isinstance(validate, bool):
             raise ConfigError(f"gp: validate must be true or false, got {validate!r}")
         self.validate = validate
+        self.noise_floor = _positive_float("noise_floor", noise_floor)
+        if self.noise_floor < NOISE_MIN:
+            raise ConfigError(f"gp: noise_floor must be at least {NOISE_MIN}, got {noise_floor!r}")
+        self.lengthscale_prior = _positive_float("lengthscale_prior", lengthscale_prior, optional=True)
+        self.lengthscale_prior_sd = _positive_float("lengthscale_prior_sd", lengthscale_prior_sd)
+        self.outputscale_prior_sd = _positive_float("outputscale_prior_sd", outputscale_prior_sd, optional=True)
         self._arrays: dict[str, np.ndarray] | None = None
         self._buffers: dict[str, torch.Tensor] | None = None
         self._field: GPField | None = None
@@ -435,7 +495,9 @@ class GPDynamics(DynamicsModel):
     def params(self) -> dict:
         return {"method": self.method, "max_exact": self.max_exact, "inducing": self.inducing, "epochs": self.epochs,
                 "lr": self.lr, "init_lengthscale": self.init_lengthscale, "init_noise": self.init_noise,
-                "batch_size": self.batch_size, "validate": self.validate, "threads": self.threads}
+                "batch_size": self.batch_size, "validate": self.validate, "threads": self.threads,
+                "noise_floor": self.noise_floor, "lengthscale_prior": self.lengthscale_prior,
+                "lengthscale_prior_sd": self.lengthscale_prior_sd, "outputscale_prior_sd": self.outputscale_prior_sd}
 
     def resolve_method(self, n_pairs: int) -> str:
         """The method used for ``n_pairs`` training pairs (``auto``: exact up to ``max_exact``)."""
@@ -482,17 +544,21 @@ class GPDynamics(DynamicsModel):
         y_scale[y_scale < 1e-12] = 1.0
         if method == "exact":
             t_tr = ((y_tr - x_tr) - torch.as_tensor(y_mean)) / torch.as_tensor(y_scale)
-            gp, lik = _make_exact(x_tr, t_tr.T.contiguous(), D)
+            gp, lik = _make_exact(x_tr, t_tr.T.contiguous(), D, self.noise_floor)
         else:
             Z = torch.as_tensor(self._initial_inducing(X, cfg["seed"]), dtype=_DT)
-            gp, lik = _make_variational(_batched(Z, D).clone(), D, JITTER)
+            gp, lik = _make_variational(_batched(Z, D).clone(), D, JITTER, self.noise_floor)
         gp, lik = gp.double(), lik.double()
         ls = self.init_lengthscale or math.sqrt(D)
         gp.covar_module.base_kernel.lengthscale = torch.full((D, 1, D), ls, dtype=_DT)
         gp.covar_module.outputscale = torch.ones(D, dtype=_DT)
         gp.mean_module.constant.data.zero_()
-        lik.noise = torch.full((D, 1), max(self.init_noise, 2 * NOISE_MIN), dtype=_DT)
-        module = _Wrapped(gp, lik, y_mean, y_scale, len(x_tr), method == "exact")
+        lik.noise = torch.full((D, 1), max(self.init_noise, 2 * self.noise_floor), dtype=_DT)
+        # the lengthscale prior's median scales with sqrt(D), like the initial lengthscale:
+        # distances between standardised states grow so
+        ls_median = None if self.lengthscale_prior is None else self.lengthscale_prior * math.sqrt(D)
+        prior = (ls_median, self.lengthscale_prior_sd, self.outputscale_prior_sd)
+        module = _Wrapped(gp, lik, y_mean, y_scale, len(x_tr), method == "exact", prior)
         if method == "variational":  # start q(u) at its optimum for the initial hyperparameters
             self._set_optimal_q(module, x_tr, y_tr)
         module.train()  # gpytorch shares constraint transforms between models; a finished fit left them in eval
