@@ -1,13 +1,16 @@
 """Leaderboard: the cross-validated evaluation of each model on the built-in data, one table.
 
-    python experiments/leaderboard.py                          (krr, rff, gp, node; 3 folds)
+    python experiments/leaderboard.py                          (krr, rff, gp, node, eflow; 3 folds)
     python experiments/leaderboard.py --models krr,gp --folds 9 trainer.max_epochs=100
     python -m smashg_torch.data.lasa --out data/lasa && python experiments/leaderboard.py --data data/lasa --models krr --folds 7 --out runs/leaderboard_lasa
 
 Runs ``smashg_torch.evaluate`` in-process for every model (the same configs, so any extra
 ``key=value`` Hydra override applies to all), writes each report to ``OUT/<model>/`` and
 prints one markdown row per model, for the README; the table also goes to
-``OUT/leaderboard.md`` and ``OUT/leaderboard.json``. A model that is not available yet (no
+``OUT/leaderboard.md`` and ``OUT/leaderboard.json``. Besides the errors: whether rollouts
+settle (three times the clip's length: the end against the real end poses' spread, and the
+drift after the clip's length) and, for hands, the rollouts' validity (palm rigidity against
+the held-out clips', the IK fit's joint-limit violation, the encode/decode mismatch). A model that is not available yet (no
 implementation or no ``configs/model/<name>.yaml``) is listed as skipped.
 
 ``--data`` may be any dataset folder, e.g. the LASA development shapes (a ``state`` dataset in
@@ -31,7 +34,7 @@ from smashg_torch.errors import ConfigError, SmashgError  # noqa: E402
 from smashg_torch.evaluate import compose_config, run  # noqa: E402
 from smashg_torch.fileio import atomic_write  # noqa: E402
 
-DEFAULT_MODELS = "krr,rff,gp,node"
+DEFAULT_MODELS = "krr,rff,gp,node,eflow"
 DEFAULT_DATA = "data/builtin"
 
 
@@ -70,15 +73,28 @@ def leaderboard_table(entries: list[dict]) -> str:
     done = [e for e in entries if e["status"] == "ok"]
     u = done[0]["units"] if done else "mm"
     k = done[0]["k"] if done else 5
-    lines = [f"| model | one-step ({u}) | {k}-step ({u}) | rollout DTW ({u}) | final pose ({u}) | recognition | fit s/model |",
-             "|---|---:|---:|---:|---:|---:|---:|"]
+    hands = any(e.get("validity") for e in done)
+    head = (f"| model | one-step ({u}) | {k}-step ({u}) | rollout DTW ({u}) | final pose ({u}) | recognition | "
+            f"3x-length end / end spread | drift ({u}) |")
+    if hands:
+        head += " palm rigidity vs real | IK limits (deg) | encode(decode) |"
+    head += " fit s/model |"
+    lines = [head, "|---|" + "---:|" * (head.count("|") - 2)]
     for e in entries:
         if e["status"] != "ok":
-            lines.append(f"| {e['model']} | {e['status']}: {e['reason']} | | | | | |")
+            lines.append(f"| {e['model']} | {e['status']}: {e['reason']} |" + " |" * (head.count("|") - 3))
             continue
         o = e["overall"]
-        lines.append(f"| {e['model']} | {_f(o.get('one_step'))} | {_f(o.get('k_step'))} | {_f(o.get('dtw'))} | "
-                     f"{_f(o.get('final'))} | {_f(e['accuracy'], '{:.0%}')} | {_f(e['fit_seconds_per_model'], '{:.2f}')} |")
+        settle = (f"{_f(o.get('end_long'))} / {_f(o.get('end_spread'))}" if o.get("end_long") is not None else "n/a")
+        row = (f"| {e['model']} | {_f(o.get('one_step'))} | {_f(o.get('k_step'))} | {_f(o.get('dtw'))} | "
+               f"{_f(o.get('final'))} | {_f(e['accuracy'], '{:.0%}')} | {settle} | {_f(o.get('drift'))} |")
+        if hands:
+            v = e.get("validity") or {}
+            r, s_ = v.get("rollouts", {}), v.get("real", {})
+            ratio = (r["palm_mm"] / s_["palm_mm"]) if r.get("palm_mm") and s_.get("palm_mm") else None
+            row += (f" {_f(r.get('palm_mm'))} / {_f(s_.get('palm_mm'))} mm ({_f(ratio, '{:.2f}x')}) | "
+                    f"{_f(r.get('limit_deg'), '{:.1f}')} (real {_f(s_.get('limit_deg'), '{:.1f}')}) | {_f(r.get('consistency'), '{:.0e}')} |")
+        lines.append(row + f" {_f(e['fit_seconds_per_model'], '{:.2f}')} |")
     return "\n".join(lines)
 
 
@@ -125,6 +141,7 @@ def main(argv=None) -> int:
             "overall": result["overall"], "accuracy": result["recognition"]["accuracy"],
             "recognition": result["recognition"]["method"],
             "fit_seconds_per_model": result["timing"]["fit_seconds_per_model"], "wall_seconds": wall,
+            "validity": result.get("validity"),
         })
         print(f"{name}: done in {wall:.1f} s -> {out / name}/metrics.md", file=sys.stderr)
     table = leaderboard_table(entries)

@@ -49,7 +49,7 @@ RECOGNITION = ("auto", "one_step", "likelihood")
 #: the per-clip scalar metrics, in table order (``one_step_clean`` and ``noise_floor`` only
 #: for synthetic hand clips that carry their noise-free truth)
 METRICS = ("one_step", "one_step_static", "k_step", "rollout", "dtw", "final", "one_step_rmse_std",
-           "one_step_clean", "noise_floor")
+           "one_step_clean", "noise_floor", "end_long", "end_spread", "drift")
 COLUMNS = {"one_step": "one-step", "one_step_static": "no-motion", "k_step": "{k}-step", "rollout": "rollout",
            "dtw": "rollout DTW", "final": "final pose"}
 
@@ -164,7 +164,7 @@ def cross_validate(
 
     from tqdm.auto import tqdm
 
-    from .evaluation import clip_metrics, confusion_matrix, first_frame_rollout, horizon_errors, recognise_by
+    from .evaluation import clip_metrics, confusion_matrix, end_states, first_frame_rollout, horizon_errors, recognise_by, settling
     from .features import FeatureSpec
     from .training import fit_models
 
@@ -197,6 +197,8 @@ def cross_validate(
                         row["diverged"] = not all(np.isfinite(row[key]) for key in ("rollout", "dtw", "final"))
                         for key in ("rollout", "dtw", "final"):  # NaN here only from a rollout that blew up
                             row[key] = float(np.inf) if np.isnan(row[key]) else row[key]
+                        ends = end_states(model, [dataset.clips[j] for j in train_idx if dataset.clips[j].label == clip.label])
+                        row.update(settling(model, clip, ends))
                         h = horizon_errors(model, clip, k)
                         row["k_step"] = float(h[-1])
                         row["horizon"] = [float(v) for v in h]
@@ -297,6 +299,17 @@ def metrics_table(result: dict) -> str:
     return "\n".join(lines)
 
 
+def settle_table(result: dict) -> str:
+    """Markdown table of the long-rollout measures per gesture."""
+    u = result["units"]
+    if "end_long" not in result["overall"]:
+        return ""
+    lines = [f"| gesture | 3x end ({u}) | end spread ({u}) | drift ({u}) |", "|---|---:|---:|---:|"]
+    for g, m in list(result["per_gesture"].items()) + [("**all**", result["overall"])]:
+        lines.append(f"| {g} | {_fmt(m.get('end_long'))} | {_fmt(m.get('end_spread'))} | {_fmt(m.get('drift'))} |")
+    return "\n".join(lines)
+
+
 def summary_line(result: dict) -> str:
     r, t = result["recognition"], result["timing"]
     how = "highest log-likelihood" if r["method"] == "likelihood" else "lowest one-step error"
@@ -325,9 +338,14 @@ gesture: fold j holds out clip j of every gesture and fits one model per gesture
 Errors in {result['units']} ({'mean per-joint distance of wrist-centred keypoints' if result['units'] == 'mm' else 'Euclidean distance of raw states'}):
 *one-step* from each true frame to the next; *no-motion* predicting no change; *{result['k']}-step*
 {result['k']} steps of the model from every valid frame; *rollout DTW* and *final pose* from the
-clip's own first frame, as many steps as the clip has.
+clip's own first frame, as many steps as the clip has. *Settling*: the same rollout run three
+times as long; its last frame against the mean real end pose of the gesture's training clips
+(*3x end*), their own spread around that mean (*end spread*), and how far it moved between
+the clip's length and three times it (*drift*).
 
 {metrics_table(result)}
+
+{settle_table(result)}
 
 {summary_line(result)}.
 

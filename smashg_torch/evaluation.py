@@ -228,3 +228,43 @@ def confusion_matrix(pairs, labels: list[str]) -> np.ndarray:
     for true, pred in pairs:
         out[index[true], index[pred]] += 1
     return out
+
+
+#: how many times a clip's length the long rollout of :func:`settling` runs
+SETTLE_FACTOR = 3
+
+
+def settling(model: GestureModel, clip: Clip, end_z: np.ndarray, factor: int = SETTLE_FACTOR) -> dict[str, float]:
+    """Does the rollout settle at the gesture's end? From the clip's first valid frame, roll
+    out ``factor`` times as many steps as the clip has, and compare (in the error's units):
+
+    - ``end_long``: the long rollout's last frame against the mean of the real end poses
+      ``end_z`` (M, D) (standardised last valid frames of the training clips);
+    - ``end_spread``: the real end poses' own mean distance to that mean (what "within the
+      end poses' spread" means);
+    - ``drift``: the long rollout's last frame against its frame at the clip's own length
+      (0 for a rollout that has come to rest).
+    """
+    frames = _Frames(model)
+    z = model.standardizer.transform(clip_states(clip, frames.spec))
+    t0 = first_valid(z)
+    n = max(len(z) - 1 - t0, 1)
+    with np.errstate(all="ignore"):
+        traj = rollout(model, z[t0][None], steps=factor * n)[0]
+        ends = frames(np.asarray(end_z))
+        centre = ends.mean(axis=0, keepdims=True)
+        last, at_length = frames(traj[-1:]), frames(traj[n : n + 1])
+        return {"end_long": float(frames.error(last, centre)[0]),
+                "end_spread": float(frames.error(ends, np.broadcast_to(centre, ends.shape)).mean()),
+                "drift": float(frames.error(last, at_length)[0])}
+
+
+def end_states(model: GestureModel, clips: list[Clip]) -> np.ndarray:
+    """(M, D) standardised last valid frames of ``clips`` (the real end poses)."""
+    spec = FeatureSpec(**model.feature_spec) if model.feature_spec else None
+    out = []
+    for c in clips:
+        z = model.standardizer.transform(clip_states(c, spec))
+        ok = np.flatnonzero(np.isfinite(z).all(axis=1))
+        out.append(z[ok[-1]])
+    return np.stack(out)
