@@ -1,0 +1,428 @@
+"""Euclideanizing flow (after Rana et al. 2020): a stable field with a convergence guarantee.
+
+A learned diffeomorphism ``phi: R^D -> R^D`` maps the state ``x`` to a latent ``y = phi(x)``
+where the dynamics are linear and stable, ``dy/dt = -K (y - y*)``, with ``K`` a positive
+diagonal matrix (softplus of a learned vector) and ``y* = phi(x*)``, ``x*`` the end state
+(the mean of the training clips' last valid frames, standardised). Pulled back to ``x``:
+
+    dx/dt = f(x) = -J_phi(x)^{-1} K (phi(x) - phi(x*)).
+
+``phi`` is a stack of affine coupling layers. Layer ``l`` splits the dimensions by a fixed
+permutation (stored as an array) into a conditioning half ``a`` and a transformed half ``b``:
+
+    y_a = x_a,   y_b = x_b * exp(s(x_a)) + t(x_a),   s = scale * tanh(.),
+
+``s`` and ``t`` read off one hidden layer ``h = tanh(x_a W + c)`` shared by both. Each layer is
+a smooth bijection of R^D with the smooth inverse ``x_b = (y_b - t(y_a)) exp(-s(y_a))``, so
+``phi`` is a diffeomorphism of R^D onto R^D, and ``phi^{-1}`` is analytic too.
+
+**Guarantee** (continuous time): from every start ``x0`` in R^D the solution exists for all
+``t >= 0`` and converges to ``x*``; ``x*`` is the only equilibrium. *Proof sketch.* ``f`` is
+smooth (so solutions are unique). Put ``y(t) = y* + exp(-K t)(phi(x0) - y*)`` and
+``x(t) = phi^{-1}(y(t))``, defined for all ``t`` because ``phi`` is onto R^D. By the chain
+rule ``J_phi(x) dx/dt = dy/dt = -K (y - y*) = -K (phi(x) - y*)``, and ``J_phi`` is invertible
+(each layer's Jacobian is block triangular with diagonal blocks ``I`` and ``diag(exp(s))``),
+so ``x(t)`` solves ``dx/dt = f(x)``: it is *the* solution. ``y(t) -> y*`` exponentially (every
+``K_ii > 0``), and ``phi^{-1}`` is continuous, so ``x(t) -> phi^{-1}(y*) = x*``. An equilibrium
+needs ``phi(x) = y*``, i.e. ``x = x*`` (``phi`` is injective). ``V(x) = |phi(x) - y*|^2`` is a
+Lyapunov function: ``dV/dt = -2 (phi - y*)^T K (phi - y*) < 0`` away from ``x*``. (A
+fixed-step solver inherits this only for small enough steps: the field's linearisation at
+``x*`` has the eigenvalues ``-K_ii``, so RK4 is stable there while ``delta K_ii < 2.78``; the
+tests check starts far outside the data with RK4 at delta 0.5, 1 and 2.)
+
+The field needs ``J_phi^{-1} v``; it is computed analytically, layer by layer in reverse: for
+one layer with input ``x`` and ``w = J^{-1} v``, ``w_a = v_a``, ``w_b = exp(-s) (v_b - C w_a)``
+with ``C w_a = x_b * exp(s) * (ds . w_a) + (dt . w_a)`` (the closed-form directional
+derivative through the tanh layers). So the field uses only gathers, matmuls, tanh, exp:
+no linear solve and no autograd, and it exports to ONNX like any other field.
+
+Training: the latent flow is exact, so a ``k``-frame window ``x[t : t + k + 1]`` (never
+across a dropped frame) is predicted in closed form, ``x_hat(t + j) = phi^{-1}(y* +
+exp(-K j) (phi(x_t) - y*))`` for ``j = 1..k``, and the loss is the mean squared error of those
+predictions (plus ``velocity_weight`` times that of ``f(x_t)`` against the central finite
+difference, where the window has one). Lightning runs it
+(:func:`~smashg_torch.dynamics.lightning_train.train_module`, early stopping on held-out
+clips). State dimensions that never move in the training clips are held still (``f = 0``
+there, as for the neural ODE); the flow acts on the others.
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+
+from ..errors import ConfigError, SmashgError
+from .base import DynamicsModel, TrainData, register
+from .field import SOLVERS, VectorField
+from .node import MOTION_TOL, torch_threads
+
+#: bounds of the data-driven initial decay rate (per frame)
+K_INIT_RANGE = (1e-3, 1.0)
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, (int, np.integer)) and not isinstance(v, bool)
+
+
+def _is_num(v) -> bool:
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool)
+
+
+def _inv_softplus(k: np.ndarray) -> np.ndarray:
+    return k + np.log(-np.expm1(-k))
+
+
+@register("eflow")
+class EFlowDynamics(DynamicsModel):
+    """Euclideanizing flow: ``dx/dt = -J_phi^{-1} K (phi(x) - phi(x*))``, globally convergent.
+
+    ``layers``: coupling layers of ``phi``; ``hidden``: width of each layer's tanh layer;
+    ``scale``: the bound of ``s`` (``|s| <= scale``); ``init_scale``: the standard deviation of
+    the hidden layer's input weights (a lengthscale of ``1 / init_scale`` standardised units);
+    ``window``: k, frames predicted from each window's first frame; ``velocity_weight``: weight
+    of the velocity-matching term; ``epochs`` (None: the trainer's ``max_epochs``), ``lr`` and
+    ``weight_decay``, ``batch_size`` (None: the trainer's; small batches because Lightning's
+    overhead is per epoch, so more, cheaper steps per epoch train faster); ``seed``: permutations and initial weights;
+    ``solver``: the integrator used at evaluation time (one step per frame).
+
+    Defaults were chosen on LASA handwriting (D = 2) by an inner split only
+    (experiments/tune_eflow.py inner): on the 20 development shapes, demo 0 of each never used,
+    demos 1-4 trained and 5-6 scored; score: DTW (mm per step along the warping path) of RK4
+    rollouts from the scored demos' first points, mean over the shapes. Measured:
+    layers=8, hidden=32, window=16, scale=1: 2.75 (worst shape 7.2); layers=6, hidden=32,
+    window=8: 3.13; layers=4, hidden=16, window=16: 3.37; layers=4, hidden=16, window=8: 4.10
+    (scale=0.5: 4.41; scale=2 collapsed on some shapes: BendedLine 16.8, GShape 27.7).
+    A too small initial K made training stall (softplus near 0 barely moves), hence the
+    initial rate from the clip length (:func:`initial_rate`). lr, epochs, batch size, weight
+    decay (0) and velocity_weight (0) were not searched (the 2-core machine was too busy); the
+    hand data (D = 63) was only checked for a sane one-step error, not tuned on.
+    """
+
+    def __init__(self, layers: int = 8, hidden: int = 32, scale: float = 1.0, init_scale: float = 1.0,
+                 window: int = 16, velocity_weight: float = 0.0, epochs: int | None = 60,
+                 lr: float | None = 0.01, weight_decay: float | None = 0.0, batch_size: int | None = 64,
+                 solver: str = "rk4", seed: int = 0):
+        if not _is_int(layers) or layers < 1:
+            raise ConfigError(f"eflow: layers must be an integer >= 1, got {layers!r}")
+        if not _is_int(hidden) or hidden < 1:
+            raise ConfigError(f"eflow: hidden must be an integer >= 1, got {hidden!r}")
+        for key, v in (("scale", scale), ("init_scale", init_scale)):
+            if not _is_num(v) or not v > 0:
+                raise ConfigError(f"eflow: {key} must be a positive number, got {v!r}")
+        if not _is_int(window) or window < 1:
+            raise ConfigError(f"eflow: window must be an integer >= 1 (frames predicted per window), got {window!r}")
+        if not _is_num(velocity_weight) or not velocity_weight >= 0:
+            raise ConfigError(f"eflow: velocity_weight must be a number >= 0, got {velocity_weight!r}")
+        if epochs is not None and (not _is_int(epochs) or epochs < 1):
+            raise ConfigError(f"eflow: epochs must be an integer >= 1 or null (the trainer's max_epochs), got {epochs!r}")
+        if lr is not None and (not _is_num(lr) or not lr > 0):
+            raise ConfigError(f"eflow: lr must be a positive number or null (the trainer's), got {lr!r}")
+        if weight_decay is not None and (not _is_num(weight_decay) or not weight_decay >= 0):
+            raise ConfigError(f"eflow: weight_decay must be a number >= 0 or null (the trainer's), got {weight_decay!r}")
+        if batch_size is not None and (not _is_int(batch_size) or batch_size < 1):
+            raise ConfigError(f"eflow: batch_size must be an integer >= 1 or null (the trainer's), got {batch_size!r}")
+        if solver not in SOLVERS:
+            raise ConfigError(f"eflow: unknown solver {solver!r}; choose one of {', '.join(SOLVERS)}")
+        if not _is_int(seed):
+            raise ConfigError(f"eflow: seed must be an integer, got {seed!r}")
+        self.layers, self.hidden, self.window, self.seed = int(layers), int(hidden), int(window), int(seed)
+        self.scale, self.init_scale, self.velocity_weight = float(scale), float(init_scale), float(velocity_weight)
+        self.epochs = None if epochs is None else int(epochs)
+        self.lr = None if lr is None else float(lr)
+        self.weight_decay = None if weight_decay is None else float(weight_decay)
+        self.batch_size = None if batch_size is None else int(batch_size)
+        self.solver = solver
+        self._state: dict[str, np.ndarray] | None = None
+        self._field = None
+
+    # -- fitting -------------------------------------------------------------------------
+    def init_field(self, x_star: np.ndarray, moving: np.ndarray, k0: float = 0.05) -> "EFlowField":
+        """A fresh field (``phi`` = identity, ``K = k0``) with end state ``x_star`` (D,), moving
+        the dimensions where ``moving`` (D,) is True; permutations and weights from ``seed``."""
+        idx = np.flatnonzero(moving)
+        m = len(idx)
+        n_layers = self.layers if m >= 2 else 0
+        rng = np.random.default_rng(self.seed)
+        perms, h = [], m // 2
+        for j in range(n_layers):
+            if j % 2 == 0:
+                p = rng.permutation(m)
+                perms.append(p)
+            else:  # the other half is transformed next
+                perms.append(np.concatenate([p[h:], p[:h]]))
+        g = torch.Generator().manual_seed(self.seed)
+        state: dict[str, torch.Tensor] = {}
+        for j, p in enumerate(perms):
+            na = h if j % 2 == 0 else m - h
+            nb = m - na
+            state[f"perm{j}"] = torch.as_tensor(p, dtype=torch.long)
+            state[f"w{j}"] = torch.randn(na, self.hidden, generator=g, dtype=torch.float64) * self.init_scale
+            state[f"c{j}"] = torch.randn(self.hidden, generator=g, dtype=torch.float64)
+            state[f"ws{j}"] = torch.zeros(self.hidden, nb, dtype=torch.float64)
+            state[f"bs{j}"] = torch.zeros(nb, dtype=torch.float64)
+            state[f"wt{j}"] = torch.zeros(self.hidden, nb, dtype=torch.float64)
+            state[f"bt{j}"] = torch.zeros(nb, dtype=torch.float64)
+        state["moving"] = torch.as_tensor(idx, dtype=torch.long)
+        state["x_star"] = torch.as_tensor(np.asarray(x_star, dtype=np.float64))
+        state["k_raw"] = torch.as_tensor(_inv_softplus(np.full(m, float(k0))), dtype=torch.float64)
+        return EFlowField.from_state(state, self.scale)
+
+    def fit(self, data: TrainData) -> "EFlowDynamics":
+        from .lightning_train import trainer_settings, train_module
+        from .node import _datamodule
+
+        cfg = trainer_settings(data.trainer)
+        for key in ("lr", "weight_decay", "batch_size"):
+            if getattr(self, key) is not None:
+                cfg[key] = getattr(self, key)
+        if self.epochs is not None:
+            cfg["max_epochs"] = self.epochs
+        dtype = torch.float32 if str(cfg["precision"]).startswith("32") else torch.float64
+        trajs, val_clips = list(data.trajectories), cfg["val_clips"]
+        if not trajs:  # pairs only: each pair is a two-frame clip
+            trajs, val_clips = list(np.stack([data.X, data.Y], axis=1)), 0
+        window = min(self.window, max(1, max(_longest_run(t) for t in trajs) - 1))
+        moving = (np.abs(data.Y - data.X) > MOTION_TOL).any(axis=0)
+        x_star = end_state(trajs)
+        k0 = initial_rate(trajs)
+        field = self.init_field(x_star, moving, k0)
+        if field.m > 0:
+            field = field.to(dtype)
+            dm = _datamodule(trajs, data.val_trajectories, window, cfg, val_clips, dtype)
+            with torch_threads(1):
+                field = train_module(field, window_loss(self.velocity_weight), dm, cfg, name="eflow")
+        self._state = {k: (v.detach().cpu().numpy().copy() if v.dtype == torch.long
+                           else v.detach().cpu().double().numpy().copy()) for k, v in field.state_dict().items()}
+        self._field = None
+        return self
+
+    # -- use -----------------------------------------------------------------------------
+    def field(self) -> "EFlowField":
+        if self._state is None:
+            raise RuntimeError("eflow: model is not fitted")
+        state = {k: torch.as_tensor(v) for k, v in self._state.items()}
+        return EFlowField.from_state(state, self.scale).double().requires_grad_(False)
+
+    def f(self, Z: np.ndarray) -> np.ndarray:
+        if self._field is None:
+            self._field = self.field()
+        with torch.no_grad():
+            return self._field.f(torch.as_tensor(np.asarray(Z, dtype=np.float64))).numpy()
+
+    # -- save / load ---------------------------------------------------------------------
+    def params(self) -> dict:
+        return {"layers": self.layers, "hidden": self.hidden, "scale": self.scale, "init_scale": self.init_scale,
+                "window": self.window, "velocity_weight": self.velocity_weight, "epochs": self.epochs, "lr": self.lr,
+                "weight_decay": self.weight_decay, "batch_size": self.batch_size, "solver": self.solver, "seed": self.seed}
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        if self._state is None:
+            raise RuntimeError("eflow: model is not fitted")
+        return dict(self._state)
+
+    def set_arrays(self, arrays: dict[str, np.ndarray]) -> None:
+        arrays = {k: np.asarray(v) for k, v in arrays.items()}
+        for key in ("moving", "x_star", "k_raw"):
+            if key not in arrays:
+                raise SmashgError(f"eflow: saved arrays lack {key!r}")
+        n = sum(1 for k in arrays if k.startswith("perm"))
+        m = int(arrays["moving"].shape[0])
+        if n not in (0, self.layers) or (n == 0 and m >= 2):
+            raise SmashgError(f"eflow: saved weights have {n} coupling layers, expected layers={self.layers}")
+        for j in range(n):
+            if arrays[f"w{j}"].shape[1] != self.hidden:
+                raise SmashgError(f"eflow: saved layer {j} has hidden width {arrays[f'w{j}'].shape[1]}, "
+                                  f"expected hidden={self.hidden}")
+        self._state = arrays
+        self._field = None
+
+
+def _longest_run(traj: np.ndarray) -> int:
+    ok = np.isfinite(traj).all(axis=1)
+    best = run = 0
+    for v in ok:
+        run = run + 1 if v else 0
+        best = max(best, run)
+    return best
+
+
+def end_state(trajs: list[np.ndarray]) -> np.ndarray:
+    """Mean of the clips' last valid frames: the state every rollout converges to."""
+    last = []
+    for t in trajs:
+        ok = np.flatnonzero(np.isfinite(t).all(axis=1))
+        if len(ok):
+            last.append(t[ok[-1]])
+    if not last:
+        raise SmashgError("eflow: no valid frame to take the end state from")
+    return np.mean(last, axis=0)
+
+
+def initial_rate(trajs: list[np.ndarray]) -> float:
+    """The initial decay rate per frame: the latent distance to the end falls to 1% over a
+    clip of the mean length (so rollouts do reach the end within a clip's time)."""
+    mean_len = float(np.mean([np.isfinite(t).all(axis=1).sum() for t in trajs]))
+    return float(np.clip(np.log(100.0) / max(mean_len - 1, 1.0), *K_INIT_RANGE))
+
+
+def window_loss(velocity_weight: float = 0.0):
+    """``loss(field, batch)``: mean squared error of the closed-form ``j``-frame predictions
+    ``phi^{-1}(y* + exp(-K j)(phi(x_t) - y*))``, j = 1..k, from each window's first frame (plus
+    ``velocity_weight`` times the squared error of ``f`` at the window's second frame against
+    the central difference, when windows have three frames or more)."""
+
+    def loss(field, batch):
+        w = torch.stack(batch, dim=1) if len(batch) == 2 else batch[0]
+        w = w[:, :, field.moving] if not field.all_moving else w
+        k = w.shape[1] - 1
+        pred = field.predict(w[:, 0], torch.arange(1, k + 1, dtype=w.dtype, device=w.device))
+        err = pred - w[:, 1:]
+        out = (err * err).mean()
+        if velocity_weight > 0 and k >= 2:
+            v = field.f_moving(w[:, 1])
+            dv = v - 0.5 * (w[:, 2] - w[:, 0])
+            out = out + velocity_weight * (dv * dv).mean()
+        return out
+
+    return loss
+
+
+class EFlowField(VectorField):
+    """``f(x) = -J_phi(x)^{-1} K (phi(x) - phi(x*))`` on the moving dimensions, 0 elsewhere.
+
+    Buffers: ``perm{j}`` (m,) the layer's permutation (first ``na`` entries: the conditioning
+    half), ``w{j}``, ``c{j}`` the hidden layer, ``moving`` the moved dimensions, ``x_star`` (D,);
+    parameters: ``ws{j}``, ``bs{j}``, ``wt{j}``, ``bt{j}`` (the heads of s and t), ``k_raw``
+    (K = softplus(k_raw)). Plain gathers, matmuls, tanh and exp only.
+    """
+
+    def __init__(self, dim: int, m: int, sizes: list[tuple[int, int]], hidden: int, scale: float):
+        super().__init__()
+        self.dim, self.m, self.scale, self.n_layers = int(dim), int(m), float(scale), len(sizes)
+        self.all_moving = self.m == self.dim
+        for j, (na, nb) in enumerate(sizes):
+            self.register_buffer(f"perm{j}", torch.zeros(na + nb, dtype=torch.long))
+            self.register_buffer(f"inv{j}", torch.zeros(na + nb, dtype=torch.long), persistent=False)
+            self.register_buffer(f"w{j}", torch.zeros(na, hidden, dtype=torch.float64))
+            self.register_buffer(f"c{j}", torch.zeros(hidden, dtype=torch.float64))
+            self.register_parameter(f"ws{j}", nn.Parameter(torch.zeros(hidden, nb, dtype=torch.float64)))
+            self.register_parameter(f"bs{j}", nn.Parameter(torch.zeros(nb, dtype=torch.float64)))
+            self.register_parameter(f"wt{j}", nn.Parameter(torch.zeros(hidden, nb, dtype=torch.float64)))
+            self.register_parameter(f"bt{j}", nn.Parameter(torch.zeros(nb, dtype=torch.float64)))
+        self.na = [na for na, _ in sizes]
+        self.register_buffer("moving", torch.zeros(m, dtype=torch.long))
+        # where each output dimension reads from [f_moving, 0]: index m is the zero column
+        self.register_buffer("out_idx", torch.full((dim,), m, dtype=torch.long), persistent=False)
+        self.register_buffer("x_star", torch.zeros(dim, dtype=torch.float64))
+        self.k_raw = nn.Parameter(torch.zeros(m, dtype=torch.float64))
+
+    @classmethod
+    def from_state(cls, state: dict[str, torch.Tensor], scale: float) -> "EFlowField":
+        n = sum(1 for k in state if k.startswith("perm"))
+        m, dim = int(state["moving"].shape[0]), int(state["x_star"].shape[0])
+        sizes = [(int(state[f"w{j}"].shape[0]), m - int(state[f"w{j}"].shape[0])) for j in range(n)]
+        hidden = int(state["w0"].shape[1]) if n else 1
+        out = cls(dim, m, sizes, hidden, scale)
+        try:
+            out.load_state_dict({k: v.long() if k.startswith("perm") or k == "moving" else v.double()
+                                 for k, v in state.items()})
+        except RuntimeError as exc:
+            raise SmashgError(f"eflow: saved arrays do not fit the model ({str(exc).splitlines()[0]})") from None
+        out._index()
+        return out
+
+    def _index(self):
+        with torch.no_grad():
+            for j in range(self.n_layers):
+                getattr(self, f"inv{j}").copy_(torch.argsort(getattr(self, f"perm{j}")))
+            self.out_idx.fill_(self.m)
+            self.out_idx[self.moving] = torch.arange(self.m)
+
+    def K(self) -> torch.Tensor:
+        """softplus(k_raw), written out: onnxruntime has no float64 Softplus kernel."""
+        r = self.k_raw
+        return 0.5 * (r + r.abs()) + torch.log(1 + torch.exp(-r.abs()))
+
+    # one coupling layer ------------------------------------------------------------------
+    def _heads(self, j, xa):
+        h = torch.tanh(xa @ getattr(self, f"w{j}") + getattr(self, f"c{j}"))
+        th = torch.tanh(h @ getattr(self, f"ws{j}") + getattr(self, f"bs{j}"))
+        return h, th, self.scale * th, h @ getattr(self, f"wt{j}") + getattr(self, f"bt{j}")
+
+    def _split(self, j, x):
+        x = x[..., getattr(self, f"perm{j}")]
+        return x[..., : self.na[j]], x[..., self.na[j]:]
+
+    def _join(self, j, a, b):
+        return torch.cat([a, b], dim=-1)[..., getattr(self, f"inv{j}")]
+
+    def layer(self, j, x):
+        xa, xb = self._split(j, x)
+        _, _, s, t = self._heads(j, xa)
+        return self._join(j, xa, xb * torch.exp(s) + t)
+
+    def layer_inverse(self, j, y):
+        ya, yb = self._split(j, y)
+        _, _, s, t = self._heads(j, ya)
+        return self._join(j, ya, (yb - t) * torch.exp(-s))
+
+    def layer_jinv(self, j, x, v):
+        """``J^{-1} v`` of layer ``j`` at its input ``x``."""
+        xa, xb = self._split(j, x)
+        va, vb = self._split(j, v)
+        h, th, s, _ = self._heads(j, xa)
+        dh = (1 - h * h) * (va @ getattr(self, f"w{j}"))
+        ds = self.scale * (1 - th * th) * (dh @ getattr(self, f"ws{j}"))
+        dt = dh @ getattr(self, f"wt{j}")
+        es = torch.exp(s)
+        return self._join(j, va, (vb - (xb * es * ds + dt)) / es)
+
+    # the flow ------------------------------------------------------------------------------
+    def phi(self, x):
+        for j in range(self.n_layers):
+            x = self.layer(j, x)
+        return x
+
+    def phi_inverse(self, y):
+        for j in reversed(range(self.n_layers)):
+            y = self.layer_inverse(j, y)
+        return y
+
+    def jinv(self, x, v):
+        """``J_phi(x)^{-1} v`` (x, v: (B, m)), analytically, layer by layer in reverse."""
+        xs = []
+        for j in range(self.n_layers):
+            xs.append(x)
+            x = self.layer(j, x)
+        for j in reversed(range(self.n_layers)):
+            v = self.layer_jinv(j, xs[j], v)
+        return v
+
+    def x_star_moving(self):
+        return self.x_star[self.moving] if not self.all_moving else self.x_star
+
+    def f_moving(self, x):
+        """The field on the moving dimensions, x: (B, m)."""
+        xs = []
+        for j in range(self.n_layers):
+            xs.append(x)
+            x = self.layer(j, x)
+        v = -self.K() * (x - self.phi(self.x_star_moving()))
+        for j in reversed(range(self.n_layers)):
+            v = self.layer_jinv(j, xs[j], v)
+        return v
+
+    def predict(self, x0, times):
+        """The exact flow: states at ``times`` (k,) from ``x0`` (B, m) -> (B, k, m)."""
+        y_star = self.phi(self.x_star_moving())
+        y0 = self.phi(x0)
+        decay = torch.exp(-times[:, None] * self.K())  # (k, m)
+        return self.phi_inverse(y_star + decay * (y0 - y_star)[:, None, :])
+
+    def f(self, z: torch.Tensor) -> torch.Tensor:
+        if self.all_moving:
+            return self.f_moving(z)
+        if self.m == 0:
+            return torch.zeros_like(z)
+        fm = self.f_moving(z[:, self.moving])
+        return torch.cat([fm, torch.zeros_like(z[:, :1])], dim=1)[:, self.out_idx]
