@@ -198,3 +198,50 @@ def test_registered_by_name():
     assert isinstance(random_field(), EFlowField)
     with pytest.raises(RuntimeError, match="not fitted"):
         EFlowDynamics().field()
+
+
+def subspace_field(dim=8, r=3, seed=4, amp=0.5):
+    """An untrained flow on r principal directions of a dim-D state, random weights and basis."""
+    basis, _ = np.linalg.qr(np.random.default_rng(seed).standard_normal((dim, r)))
+    f = EFlowDynamics(layers=4, hidden=8, seed=seed, subspace=r).init_field(0.2 * np.arange(dim), np.ones(dim, bool), k0=0.2,
+                                                                           basis=basis)
+    g = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for p in f.parameters():
+            p.copy_(amp * torch.randn(p.shape, generator=g, dtype=torch.float64))
+    return f.requires_grad_(False)
+
+
+def test_subspace_flow_is_the_field_it_integrates_and_converges():
+    f = subspace_field()
+    assert f.has_basis and f.r == 3 and f.dim == 8
+    x0 = torch.as_tensor(np.random.default_rng(0).normal(scale=3.0, size=(5, 8)))
+    times = torch.tensor([1.0, 2.5, 6.0], dtype=torch.float64)
+    exact = f.predict(x0, times)  # the closed-form solution used in training ...
+    ode = integrate(f, x0, steps=12, delta=0.5, solver="dopri5", rtol=1e-10, atol=1e-12)[:, [2, 5, 12]]
+    torch.testing.assert_close(exact, ode, atol=1e-6, rtol=1e-6)  # ... is the field's own flow
+    for delta in (0.5, 1.0, 2.0):  # far starts converge with RK4 too
+        z = integrate(f, 10 * x0, steps=int(round(200 / delta)), delta=delta, solver="rk4")
+        assert torch.isfinite(z).all()
+        assert (z[:, -1] - f.x_star).norm(dim=-1).max() < 1e-3
+
+
+def test_subspace_mode_fits_high_dimensional_clips(rng):
+    # the spiral embedded in 12 dimensions with small noise in every one: the flow on 2
+    # principal directions learns it, the rest decays; a full flow is not needed
+    Q, _ = np.linalg.qr(rng.standard_normal((12, 12)))
+    raw = [np.column_stack([c[:, :2], np.zeros((len(c), 10))]) @ Q.T + 0.01 * rng.standard_normal((len(c), 12))
+           for c in spiral_clips(rng)]
+    std = Standardizer.fit(np.concatenate(raw))
+    trajs = [std.transform(c) for c in raw]
+    dyn = EFlowDynamics(**SMALL, subspace=2).fit(TrainData.from_trajectories(trajs))
+    m = GestureModel(dyn, std, "spiral12", None, {})
+    field = m.field()
+    assert field.inner.has_basis if hasattr(field, "inner") else field.has_basis
+    x0 = np.stack([t[0] for t in trajs])
+    z = integrate(field, x0, steps=T - 1, delta=1.0, solver="rk4").numpy()
+    still = np.abs(np.stack(trajs) - x0[:, None]).mean()
+    assert np.abs(z - np.stack(trajs)).mean() < 0.5 * still  # follows the clips, far better than standing still
+    long = integrate(field, x0, steps=3 * T, delta=1.0, solver="rk4").numpy()[:, -1]
+    ends = np.stack([t[-1] for t in trajs])
+    assert np.linalg.norm(long - ends.mean(0), axis=1).max() < 3 * np.linalg.norm(ends - ends.mean(0), axis=1).max() + 0.05

@@ -14,3 +14,4 @@ params:
   batch_size: 64        # windows per step (null: trainer.batch_size)
   solver: rk4           # integrator at evaluation time, one step per frame
   seed: 0               # permutations and initial weights
+  subspace: 4           # the flow acts on at most this many principal directions around the end state; the rest decays linearly (null: all)

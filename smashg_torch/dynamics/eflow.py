@@ -56,6 +56,9 @@ from .base import DynamicsModel, TrainData, register
 from .field import SOLVERS, VectorField
 from .node import MOTION_TOL, torch_threads
 
+#: the flow acts on at most this many principal directions of the training frames (around the
+#: end state); the rest of the state decays to the end state linearly. None: every dimension.
+SUBSPACE_DEFAULT = 4
 #: bounds of the data-driven initial decay rate (per frame)
 K_INIT_RANGE = (1e-3, 1.0)
 
@@ -83,7 +86,8 @@ class EFlowDynamics(DynamicsModel):
     of the velocity-matching term; ``epochs`` (None: the trainer's ``max_epochs``), ``lr`` and
     ``weight_decay``, ``batch_size`` (None: the trainer's; small batches because Lightning's
     overhead is per epoch, so more, cheaper steps per epoch train faster); ``seed``: permutations and initial weights;
-    ``solver``: the integrator used at evaluation time (one step per frame).
+    ``solver``: the integrator used at evaluation time (one step per frame); ``subspace``: the
+    flow's dimension (below; None: every moving dimension).
 
     Defaults were chosen on LASA handwriting (D = 2) by an inner split only
     (experiments/tune_eflow.py inner): on the 20 development shapes, demo 0 of each never used,
@@ -94,14 +98,28 @@ class EFlowDynamics(DynamicsModel):
     (scale=0.5: 4.41; scale=2 collapsed on some shapes: BendedLine 16.8, GShape 27.7).
     A too small initial K made training stall (softplus near 0 barely moves), hence the
     initial rate from the clip length (:func:`initial_rate`). lr, epochs, batch size, weight
-    decay (0) and velocity_weight (0) were not searched (the 2-core machine was too busy); the
-    hand data (D = 63) was only checked for a sane one-step error, not tuned on.
+    decay (0) and velocity_weight (0) were not searched (the 2-core machine was too busy).
+
+    ``subspace`` (default 4): in D = 63 with a few clips per gesture the flow on every
+    dimension grew huge fields away from the data (one-step error 55 mm, no-motion 11.5). So
+    the flow acts on the top ``subspace`` principal directions ``U`` of the training frames
+    around the end state, ``u = U^T (x - x*)``, and the rest of the state,
+    ``w = (I - U U^T)(x - x*)``, decays linearly, ``dw/dt = -K_perp w`` (``K_perp`` learned):
+    the two parts are independent, each converges, so the guarantee holds unchanged. Chosen
+    on the built-in hand data by an inner split only (fit on clips 0-4 of each gesture, score
+    clips 5-6; clips 7-8, the outer hold-out, never used), mean one-step / rollout DTW / final
+    pose (mm): subspace 2: 11.01 / 13.23 / 13.80; 4: 11.44 / 12.50 / 13.07; 8: 11.10 / 12.86 /
+    13.53; all 63: 55.4 / 34.7 / 13.3 (no-motion one-step 11.47). LASA (D = 2) is below the
+    subspace size, so it is unaffected.
     """
 
     def __init__(self, layers: int = 8, hidden: int = 32, scale: float = 1.0, init_scale: float = 1.0,
                  window: int = 16, velocity_weight: float = 0.0, epochs: int | None = 60,
                  lr: float | None = 0.01, weight_decay: float | None = 0.0, batch_size: int | None = 64,
-                 solver: str = "rk4", seed: int = 0):
+                 solver: str = "rk4", seed: int = 0, subspace: int | None = SUBSPACE_DEFAULT):
+        if subspace is not None and (not _is_int(subspace) or subspace < 1):
+            raise ConfigError(f"eflow: subspace must be an integer >= 1 or null (the flow on every dimension), got {subspace!r}")
+        self.subspace = None if subspace is None else int(subspace)
         if not _is_int(layers) or layers < 1:
             raise ConfigError(f"eflow: layers must be an integer >= 1, got {layers!r}")
         if not _is_int(hidden) or hidden < 1:
@@ -136,11 +154,15 @@ class EFlowDynamics(DynamicsModel):
         self._field = None
 
     # -- fitting -------------------------------------------------------------------------
-    def init_field(self, x_star: np.ndarray, moving: np.ndarray, k0: float = 0.05) -> "EFlowField":
+    def init_field(self, x_star: np.ndarray, moving: np.ndarray, k0: float = 0.05,
+                   basis: np.ndarray | None = None) -> "EFlowField":
         """A fresh field (``phi`` = identity, ``K = k0``) with end state ``x_star`` (D,), moving
-        the dimensions where ``moving`` (D,) is True; permutations and weights from ``seed``."""
+        the dimensions where ``moving`` (D,) is True; permutations and weights from ``seed``.
+        ``basis`` (m, r): orthonormal directions (of the moving dimensions) the flow acts on;
+        None: all of them."""
         idx = np.flatnonzero(moving)
-        m = len(idx)
+        m_all = len(idx)
+        m = m_all if basis is None else int(basis.shape[1])
         n_layers = self.layers if m >= 2 else 0
         rng = np.random.default_rng(self.seed)
         perms, h = [], m // 2
@@ -165,6 +187,9 @@ class EFlowDynamics(DynamicsModel):
         state["moving"] = torch.as_tensor(idx, dtype=torch.long)
         state["x_star"] = torch.as_tensor(np.asarray(x_star, dtype=np.float64))
         state["k_raw"] = torch.as_tensor(_inv_softplus(np.full(m, float(k0))), dtype=torch.float64)
+        if basis is not None:
+            state["basis"] = torch.as_tensor(np.asarray(basis, dtype=np.float64))
+            state["kp_raw"] = torch.as_tensor(_inv_softplus(np.full(1, float(k0))), dtype=torch.float64)
         return EFlowField.from_state(state, self.scale)
 
     def fit(self, data: TrainData) -> "EFlowDynamics":
@@ -185,7 +210,7 @@ class EFlowDynamics(DynamicsModel):
         moving = (np.abs(data.Y - data.X) > MOTION_TOL).any(axis=0)
         x_star = end_state(trajs)
         k0 = initial_rate(trajs)
-        field = self.init_field(x_star, moving, k0)
+        field = self.init_field(x_star, moving, k0, self.flow_basis(trajs, x_star, moving))
         if field.m > 0:
             field = field.to(dtype)
             dm = _datamodule(trajs, data.val_trajectories, window, cfg, val_clips, dtype)
@@ -195,6 +220,16 @@ class EFlowDynamics(DynamicsModel):
                            else v.detach().cpu().double().numpy().copy()) for k, v in field.state_dict().items()}
         self._field = None
         return self
+
+    def flow_basis(self, trajs: list[np.ndarray], x_star: np.ndarray, moving: np.ndarray) -> np.ndarray | None:
+        """(m, r) the top ``subspace`` principal directions of the training frames around the end
+        state, on the moving dimensions; None when the flow should act on all of them."""
+        m = int(moving.sum())
+        if self.subspace is None or self.subspace >= m:
+            return None
+        X = np.concatenate([t[np.isfinite(t).all(axis=1)] for t in trajs])[:, moving] - x_star[moving]
+        _, _, vt = np.linalg.svd(X, full_matrices=False)
+        return vt[: self.subspace].T.copy()
 
     # -- use -----------------------------------------------------------------------------
     def field(self) -> "EFlowField":
@@ -213,7 +248,8 @@ class EFlowDynamics(DynamicsModel):
     def params(self) -> dict:
         return {"layers": self.layers, "hidden": self.hidden, "scale": self.scale, "init_scale": self.init_scale,
                 "window": self.window, "velocity_weight": self.velocity_weight, "epochs": self.epochs, "lr": self.lr,
-                "weight_decay": self.weight_decay, "batch_size": self.batch_size, "solver": self.solver, "seed": self.seed}
+                "weight_decay": self.weight_decay, "batch_size": self.batch_size, "solver": self.solver, "seed": self.seed,
+                "subspace": self.subspace}
 
     def arrays(self) -> dict[str, np.ndarray]:
         if self._state is None:
@@ -226,7 +262,7 @@ class EFlowDynamics(DynamicsModel):
             if key not in arrays:
                 raise SmashgError(f"eflow: saved arrays lack {key!r}")
         n = sum(1 for k in arrays if k.startswith("perm"))
-        m = int(arrays["moving"].shape[0])
+        m = int(arrays["basis"].shape[1]) if "basis" in arrays else int(arrays["moving"].shape[0])
         if n not in (0, self.layers) or (n == 0 and m >= 2):
             raise SmashgError(f"eflow: saved weights have {n} coupling layers, expected layers={self.layers}")
         for j in range(n):
@@ -296,10 +332,16 @@ class EFlowField(VectorField):
     (K = softplus(k_raw)). Plain gathers, matmuls, tanh and exp only.
     """
 
-    def __init__(self, dim: int, m: int, sizes: list[tuple[int, int]], hidden: int, scale: float):
+    def __init__(self, dim: int, m: int, sizes: list[tuple[int, int]], hidden: int, scale: float, r: int | None = None):
         super().__init__()
         self.dim, self.m, self.scale, self.n_layers = int(dim), int(m), float(scale), len(sizes)
         self.all_moving = self.m == self.dim
+        # the flow's own dimension: m, or r principal directions of the moving dimensions
+        self.r = self.m if r is None else int(r)
+        self.has_basis = r is not None
+        if self.has_basis:
+            self.register_buffer("basis", torch.zeros(m, self.r, dtype=torch.float64))
+            self.kp_raw = nn.Parameter(torch.zeros(1, dtype=torch.float64))
         for j, (na, nb) in enumerate(sizes):
             self.register_buffer(f"perm{j}", torch.zeros(na + nb, dtype=torch.long))
             self.register_buffer(f"inv{j}", torch.zeros(na + nb, dtype=torch.long), persistent=False)
@@ -314,15 +356,16 @@ class EFlowField(VectorField):
         # where each output dimension reads from [f_moving, 0]: index m is the zero column
         self.register_buffer("out_idx", torch.full((dim,), m, dtype=torch.long), persistent=False)
         self.register_buffer("x_star", torch.zeros(dim, dtype=torch.float64))
-        self.k_raw = nn.Parameter(torch.zeros(m, dtype=torch.float64))
+        self.k_raw = nn.Parameter(torch.zeros(self.r, dtype=torch.float64))
 
     @classmethod
     def from_state(cls, state: dict[str, torch.Tensor], scale: float) -> "EFlowField":
         n = sum(1 for k in state if k.startswith("perm"))
         m, dim = int(state["moving"].shape[0]), int(state["x_star"].shape[0])
-        sizes = [(int(state[f"w{j}"].shape[0]), m - int(state[f"w{j}"].shape[0])) for j in range(n)]
+        r = int(state["basis"].shape[1]) if "basis" in state else None
+        sizes = [(int(state[f"w{j}"].shape[0]), (m if r is None else r) - int(state[f"w{j}"].shape[0])) for j in range(n)]
         hidden = int(state["w0"].shape[1]) if n else 1
-        out = cls(dim, m, sizes, hidden, scale)
+        out = cls(dim, m, sizes, hidden, scale, r)
         try:
             out.load_state_dict({k: v.long() if k.startswith("perm") or k == "moving" else v.double()
                                  for k, v in state.items()})
@@ -338,10 +381,17 @@ class EFlowField(VectorField):
             self.out_idx.fill_(self.m)
             self.out_idx[self.moving] = torch.arange(self.m)
 
-    def K(self) -> torch.Tensor:
-        """softplus(k_raw), written out: onnxruntime has no float64 Softplus kernel."""
-        r = self.k_raw
+    @staticmethod
+    def _softplus(r):
+        """softplus, written out: onnxruntime has no float64 Softplus kernel."""
         return 0.5 * (r + r.abs()) + torch.log(1 + torch.exp(-r.abs()))
+
+    def K(self) -> torch.Tensor:
+        return self._softplus(self.k_raw)
+
+    def K_perp(self) -> torch.Tensor:
+        """The decay rate of the state outside the flow's subspace (with a basis)."""
+        return self._softplus(self.kp_raw)
 
     # one coupling layer ------------------------------------------------------------------
     def _heads(self, j, xa):
@@ -401,23 +451,44 @@ class EFlowField(VectorField):
     def x_star_moving(self):
         return self.x_star[self.moving] if not self.all_moving else self.x_star
 
-    def f_moving(self, x):
-        """The field on the moving dimensions, x: (B, m)."""
+    def _flow_f(self, x, x_star):
+        """The flow's field in its own coordinates, x: (B, r), end ``x_star`` (r,)."""
         xs = []
         for j in range(self.n_layers):
             xs.append(x)
             x = self.layer(j, x)
-        v = -self.K() * (x - self.phi(self.x_star_moving()))
+        v = -self.K() * (x - self.phi(x_star))
         for j in reversed(range(self.n_layers)):
             v = self.layer_jinv(j, xs[j], v)
         return v
 
+    def _flow_predict(self, x0, x_star, times):
+        y_star = self.phi(x_star)
+        y0 = self.phi(x0)
+        decay = torch.exp(-times[:, None] * self.K())  # (k, r)
+        return self.phi_inverse(y_star + decay * (y0 - y_star)[:, None, :])
+
+    def f_moving(self, x):
+        """The field on the moving dimensions, x: (B, m). With a basis ``U`` (m, r): the flow
+        acts on ``u = U^T (x - x*)`` (its end at u = 0), the rest ``w = (I - U U^T)(x - x*)``
+        decays as ``dw/dt = -K_perp w``; the two are independent, so both converge."""
+        if not self.has_basis:
+            return self._flow_f(x, self.x_star_moving())
+        c = x - self.x_star_moving()
+        u = c @ self.basis
+        w = c - u @ self.basis.T
+        return self._flow_f(u, torch.zeros_like(u[0])) @ self.basis.T - self.K_perp() * w
+
     def predict(self, x0, times):
         """The exact flow: states at ``times`` (k,) from ``x0`` (B, m) -> (B, k, m)."""
-        y_star = self.phi(self.x_star_moving())
-        y0 = self.phi(x0)
-        decay = torch.exp(-times[:, None] * self.K())  # (k, m)
-        return self.phi_inverse(y_star + decay * (y0 - y_star)[:, None, :])
+        if not self.has_basis:
+            return self._flow_predict(x0, self.x_star_moving(), times)
+        c0 = x0 - self.x_star_moving()
+        u0 = c0 @ self.basis
+        w0 = c0 - u0 @ self.basis.T
+        u = self._flow_predict(u0, torch.zeros_like(u0[0]), times)  # (B, k, r)
+        w = torch.exp(-times[:, None] * self.K_perp())[None] * w0[:, None, :]  # (B, k, m)
+        return self.x_star_moving() + u @ self.basis.T + w
 
     def f(self, z: torch.Tensor) -> torch.Tensor:
         if self.all_moving:
