@@ -160,6 +160,7 @@ def train_module(module: torch.nn.Module, loss_fn, data: TrajectoryDataModule, t
         warnings.filterwarnings("ignore", ".*GPU available but not used.*")
         warnings.filterwarnings("ignore", ".*LeafSpec.*")
         warnings.filterwarnings("ignore", ".*exists and is not empty.*")  # a model's phases share a log folder
+        warnings.filterwarnings("ignore", ".*Total length of .* across ranks is zero.*")  # no validation clips: intended
         pl_trainer = L.Trainer(
             max_epochs=cfg["max_epochs"], accelerator=cfg["accelerator"], devices=1, precision=cfg["precision"],
             logger=CSVLogger(str(log_dir), name=name), callbacks=callbacks, enable_progress_bar=bool(cfg["progress"]),
