@@ -9,7 +9,8 @@ through :func:`~smashg_torch.dynamics.lightning_train.train_module` (early stopp
 held-out clip, best epoch kept).
 
 Weight decay (the model's own ``weight_decay``, 0.01 by default) is what keeps the field from
-fitting the frames' jitter; see :class:`NODEDynamics` for the measurements behind the defaults.
+fitting the frames' jitter; see :class:`NODEDynamics` for how the defaults were chosen (an inner
+split of the training clips, ``experiments/tune_inner.py``).
 
 The last layer starts small, so the initial field is nearly zero (no motion), and state
 dimensions that never move in the training pairs (constant features, e.g. bone components
@@ -65,14 +66,35 @@ class NODEDynamics(DynamicsModel):
     penalty for this model (None: the trainer's ``weight_decay``); ``seed``: the initial weights.
     Learning rate, batch size, early stopping, precision come from the trainer settings.
 
-    Defaults, from 3-fold cross-validation on the built-in data (a few hundred noisy pairs of
-    D = 63 per gesture): without weight decay the field overfits the jitter (training loss a
-    third of the held-out clip's) and is worse one step ahead than predicting no motion;
-    ``weight_decay=0.01`` with one hidden layer of 32 (softplus) fixed that, where input noise
-    injection, a longer window, euler training and distilling kernel ridge did not help.
+    Defaults (one softplus layer of 64, ``weight_decay=0.01``, ``window=4``, rk4,
+    ``warm_epochs=50``) were chosen by an inner split of the training clips only
+    (``experiments/tune_inner.py``): on the built-in hand data (6 gestures, D = 63), the last 2
+    clips of each gesture (``data.holdout=2``, the evaluation clips) set aside unseen, and a
+    3-fold split of the other 7 per gesture; mean over 6 gestures x 3 folds (42 inner clips) of
+    one-step error / rollout DTW (mm), no-motion one-step 11.33::
+
+        python experiments/tune_inner.py --model node --data data/builtin \\
+            --grid '{"hidden": [[32], [64]], "weight_decay": [0.001, 0.01, 0.1]}'
+
+        hidden  weight_decay   one-step   DTW
+        [32]    0.001          14.35      34.76
+        [32]    0.01           10.58      18.76
+        [32]    0.1            11.04      20.33
+        [64]    0.001          12.56      22.98
+        [64]    0.01           10.58      17.54   (chosen)
+        [64]    0.1            11.18      21.62
+
+    With weight decay 0.01: ``window=8`` gave 18.75 ([32]) and 22.00 ([64]), no better;
+    ``seed=1`` gave 19.95 ([32]) and 17.27 ([64]), so the wider layer won with a second seed too.
+    Too little weight decay lets the field fit the frames' jitter (one-step worse than
+    predicting no motion), 0.1 pulls it towards no motion. On 4 LASA development shapes
+    (BendedLine, LShape, NShape, Snake; demo 7 set aside, 3 folds of demos 1-6,
+    ``--standardizer '{"per": "label"}'``; DTW in mm, no-motion one-step 1.10) weight decay 0.01
+    won again, the width did not matter: [32] 7.72 (one-step 0.77), [64] 7.76 (0.77);
+    [64] with 0.001: 27.96 (0.60), with 0.1: 11.09 (0.89).
     """
 
-    def __init__(self, hidden=(32,), activation: str = "softplus", window: int = 4, solver: str = "rk4",
+    def __init__(self, hidden=(64,), activation: str = "softplus", window: int = 4, solver: str = "rk4",
                  warm_epochs: int = 50, epochs: int | None = None, weight_decay: float | None = 0.01, seed: int = 0):
         if _is_int(hidden):
             hidden = [hidden]
