@@ -245,3 +245,40 @@ def test_subspace_mode_fits_high_dimensional_clips(rng):
     long = integrate(field, x0, steps=3 * T, delta=1.0, solver="rk4").numpy()[:, -1]
     ends = np.stack([t[-1] for t in trajs])
     assert np.linalg.norm(long - ends.mean(0), axis=1).max() < 3 * np.linalg.norm(ends - ends.mean(0), axis=1).max() + 0.05
+
+
+@pytest.fixture(scope="module")
+def hand_model():
+    from smashg_torch.data.synthetic import generate_dataset
+    from smashg_torch.features import FeatureSpec
+    from smashg_torch.training import fit_models
+
+    ds = generate_dataset(n_clips=5, seed=7, gestures=("paper",))
+    model = fit_models(ds, ["paper"], "eflow", {"epochs": 30}, FeatureSpec(), trainer={"progress": False})["paper"]
+    return model, ds
+
+
+@pytest.mark.parametrize("delta", [1.0, 2.0])
+def test_hand_gesture_starts_over_three_times_the_range_converge(hand_model, delta):
+    from smashg_torch.features import FeatureSpec
+    from smashg_torch.states import clip_states
+
+    model, ds = hand_model
+    z = np.concatenate([model.standardizer.transform(clip_states(c, FeatureSpec())) for c in ds.clips])
+    z = z[np.isfinite(z).all(1)]
+    lo, hi = z.min(0), z.max(0)
+    z0 = model.standardizer.pin((lo + hi) / 2 + 1.5 * (hi - lo) * np.random.default_rng(1).uniform(-1, 1, (50, model.dim)))
+    out = integrate(model.field(), z0, steps=int(300 / delta), delta=delta, solver="rk4").numpy()
+    assert np.isfinite(out).all() and np.abs(out).max() < 10 * np.abs(z0).max()
+    x_star = model.dynamics.field().x_star.numpy()
+    assert np.abs(out[:, -1] - x_star).max() < 1e-2
+
+
+def test_hand_rollouts_three_times_as_long_end_among_the_real_end_poses(hand_model):
+    from smashg_torch.evaluation import end_states, settling
+
+    model, ds = hand_model
+    ends = end_states(model, ds.clips)
+    for clip in ds.clips:
+        s = settling(model, clip, ends)
+        assert s["end_long"] < s["end_spread"]  # mm: within the real end poses' own spread
