@@ -46,20 +46,10 @@ def load_shape(name: str) -> list[np.ndarray]:
 
 
 def dtw(a: np.ndarray, b: np.ndarray) -> float:
-    """Mean Euclidean cost along the optimal warping path between (n, D) and (m, D)."""
-    c = np.linalg.norm(a[:, None] - b[None], axis=-1)
-    n, m = c.shape
-    acc = np.full((n + 1, m + 1), np.inf)
-    length = np.zeros((n + 1, m + 1))
-    acc[0, 0] = 0.0
-    for i in range(1, n + 1):
-        for j in range(1, m + 1):
-            prev = ((acc[i - 1, j - 1], length[i - 1, j - 1]), (acc[i - 1, j], length[i - 1, j]),
-                    (acc[i, j - 1], length[i, j - 1]))
-            best = min(prev)
-            acc[i, j] = c[i - 1, j - 1] + best[0]
-            length[i, j] = best[1] + 1
-    return float(acc[n, m] / length[n, m])
+    """Mean Euclidean cost along the optimal warping path (the library's DTW)."""
+    from smashg_torch.evaluation import dtw_distance
+
+    return dtw_distance(a, b)
 
 
 def fit(model: str, params: dict, demos: list[np.ndarray]):

@@ -3,11 +3,15 @@
 A dynamics model learns ``y[t+1] = y[t] + f(y[t])`` on standardised states ``y`` (N, D).
 Models are registered by name; saving writes arrays to ``model.npz`` and everything else to
 ``model.json`` in a folder (no pickle), and :func:`load_model` reads any registered model back.
+A checkpoint folder is written whole (staged beside it and swapped in by rename), and records
+the run it belongs to (``run_id``), so that models loaded together can be checked to come
+from one training run (:func:`check_same_run`).
 """
 from __future__ import annotations
 
 import json
 import os
+import uuid
 from dataclasses import dataclass
 from dataclasses import field as dc_field
 from pathlib import Path
@@ -16,13 +20,21 @@ from typing import Callable, Iterable
 import numpy as np
 
 from ..errors import ConfigError, SmashgError
-from ..fileio import atomic_write, read_npz
+from ..fileio import read_npz, staged_folder
 
 MODEL_REGISTRY: dict[str, type] = {}
 #: models shipped with the package; each lives in ``smashg_torch/dynamics/<name>.py`` and is
 #: imported on first use (so gpytorch is only loaded when a GP is asked for)
 BUILTIN_MODELS = ("krr", "rff", "gp", "node", "eflow")
 CHECKPOINT_FORMAT = "smashg-dynamics"
+#: the files of a checkpoint folder (config.yaml is written by ``train``); other entries of an
+#: existing folder (training logs) are kept when a checkpoint is saved over it
+CHECKPOINT_FILES = ("model.npz", "model.json", "config.yaml")
+
+
+def new_run_id() -> str:
+    """A fresh id for one training run, recorded in every checkpoint the run saves."""
+    return uuid.uuid4().hex
 
 
 def register(name: str) -> Callable[[type], type]:
@@ -201,6 +213,16 @@ class DynamicsModel:
         with torch.no_grad():
             return self.field().f(torch.as_tensor(np.asarray(Z, dtype=np.float64))).numpy()
 
+    def cached_f(self, Z: np.ndarray) -> np.ndarray:
+        """:meth:`f` through a field built once and kept in ``self._field``: for models whose
+        ``fit`` and ``set_arrays`` reset ``self._field = None`` (use as ``f = DynamicsModel.cached_f``)."""
+        import torch
+
+        if getattr(self, "_field", None) is None:
+            self._field = self.field()
+        with torch.no_grad():
+            return self._field.f(torch.as_tensor(np.asarray(Z, dtype=np.float64))).numpy()
+
     def params(self) -> dict:
         """JSON-able hyperparameters; ``cls(**params())`` rebuilds an unfitted twin."""
         raise NotImplementedError
@@ -227,6 +249,9 @@ class GestureModel:
     gesture: str
     feature_spec: dict | None
     info: dict
+    #: the training run this model came from (shared by the models of one ``fit_models`` /
+    #: ``train`` run); None for a checkpoint saved before run ids were recorded
+    run_id: str | None = None
 
     @property
     def dim(self) -> int:
@@ -263,11 +288,22 @@ class GestureModel:
             self._field = field
         return self._field
 
-    def save(self, folder: str | os.PathLike) -> Path:
-        """Write ``model.npz`` + ``model.json`` into ``folder``; each file is written under a
-        temporary name and renamed, so a crash never leaves a half-written one."""
+    def save(self, folder: str | os.PathLike, files: dict[str, str | bytes] | None = None) -> Path:
+        """Write ``model.npz`` + ``model.json`` (and ``files``: name -> text or bytes, e.g.
+        ``config.yaml``) as the checkpoint folder ``folder``.
+
+        The folder is staged beside ``folder`` and swapped in whole by rename, so an interrupt
+        leaves either the old checkpoint or the new one, never a mix of the two; entries of an
+        existing folder other than :data:`CHECKPOINT_FILES` (training logs) are kept. The
+        model's ``run_id`` is recorded (a fresh one is made if it has none).
+        """
         folder = Path(folder)
-        folder.mkdir(parents=True, exist_ok=True)
+        files = dict(files or {})
+        bad = [n for n in files if n in ("model.npz", "model.json") or Path(n).name != n]
+        if bad:
+            raise ValueError(f"save: invalid extra file name(s) {bad}")
+        if self.run_id is None:
+            self.run_id = new_run_id()
         arrays = {f"dyn.{k}": v for k, v in self.dynamics.arrays().items()}
         arrays["std.mean"] = self.standardizer.mean
         arrays["std.scale"] = self.standardizer.scale
@@ -278,12 +314,20 @@ class GestureModel:
             "model": self.dynamics.name,
             "params": self.dynamics.params(),
             "gesture": self.gesture,
+            "run_id": self.run_id,
             "dim": self.dim,
             "feature_spec": self.feature_spec,
             "info": self.info,
         }
-        atomic_write(folder / "model.npz", lambda tmp: np.savez(tmp, **arrays))
-        atomic_write(folder / "model.json", lambda tmp: Path(tmp).write_text(json.dumps(meta, indent=1)))
+        with staged_folder(folder, replace=CHECKPOINT_FILES + tuple(files)) as tmp:
+            with open(tmp / "model.npz", "wb") as fh:
+                np.savez(fh, **arrays)
+            (tmp / "model.json").write_text(json.dumps(meta, indent=1))
+            for name, content in files.items():
+                if isinstance(content, bytes):
+                    (tmp / name).write_bytes(content)
+                else:
+                    (tmp / name).write_text(content)
         return folder
 
 
@@ -304,4 +348,26 @@ def load_model(folder: str | os.PathLike) -> GestureModel:
     dyn = cls(**meta["params"])
     dyn.set_arrays({k[4:]: v for k, v in arrays.items() if k.startswith("dyn.")})
     std = Standardizer(mean=arrays["std.mean"], scale=arrays["std.scale"], fixed=arrays.get("std.fixed"))
-    return GestureModel(dyn, std, meta["gesture"], meta.get("feature_spec"), meta.get("info", {}))
+    model = GestureModel(dyn, std, meta["gesture"], meta.get("feature_spec"), meta.get("info", {}), meta.get("run_id"))
+    model.folder = folder
+    return model
+
+
+def check_same_run(models) -> None:
+    """Refuse models that come from different training runs (different ``run_id``): gestures
+    of two runs may use different standardisers, so using them together would mix spaces.
+
+    ``models``: GestureModels, or a dict {name: GestureModel}. Models that all lack a run id
+    (checkpoints saved before run ids were recorded) cannot be checked and pass; a mix of
+    such a model with models that have one is refused.
+    """
+    items = list(models.items()) if isinstance(models, dict) else [(getattr(m, "folder", None) or m.gesture, m) for m in models]
+    ids = {str(name): m.run_id for name, m in items}
+    if len(set(ids.values())) <= 1:
+        return
+    groups: dict = {}
+    for name, rid in ids.items():
+        groups.setdefault(rid, []).append(name)
+    desc = "; ".join(f"run {rid or '(none recorded)'}: {', '.join(names)}" for rid, names in groups.items())
+    raise SmashgError(f"these checkpoints come from different training runs and cannot be used together ({desc}); "
+                      f"retrain them in one run (python -m smashg_torch.train gesture=...) or use one run's checkpoints")

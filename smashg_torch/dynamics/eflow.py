@@ -238,11 +238,7 @@ class EFlowDynamics(DynamicsModel):
         state = {k: torch.as_tensor(v) for k, v in self._state.items()}
         return EFlowField.from_state(state, self.scale).double().requires_grad_(False)
 
-    def f(self, Z: np.ndarray) -> np.ndarray:
-        if self._field is None:
-            self._field = self.field()
-        with torch.no_grad():
-            return self._field.f(torch.as_tensor(np.asarray(Z, dtype=np.float64))).numpy()
+    f = DynamicsModel.cached_f
 
     # -- save / load ---------------------------------------------------------------------
     def params(self) -> dict:

@@ -171,11 +171,7 @@ class NODEDynamics(DynamicsModel):
         out.load_state_dict({k: torch.as_tensor(v, dtype=torch.float64) for k, v in self._state.items()})
         return out.requires_grad_(False)
 
-    def f(self, Z: np.ndarray) -> np.ndarray:
-        if self._field is None:
-            self._field = self.field()
-        with torch.no_grad():
-            return self._field.f(torch.as_tensor(np.asarray(Z, dtype=np.float64))).numpy()
+    f = DynamicsModel.cached_f
 
     # -- save / load ---------------------------------------------------------------------
     def params(self) -> dict:
