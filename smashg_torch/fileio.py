@@ -2,9 +2,11 @@
 from __future__ import annotations
 
 import os
+import shutil
 import tempfile
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Iterable, Iterator
 
 import numpy as np
 
@@ -25,6 +27,54 @@ def atomic_write(path: str | os.PathLike, write: Callable[[str], object]) -> Pat
         if os.path.exists(tmp):
             os.unlink(tmp)
     return path
+
+
+@contextmanager
+def staged_folder(path: str | os.PathLike, replace: Iterable[str] | None = None) -> Iterator[Path]:
+    """Yield an empty temporary sibling folder of ``path``; when the block ends without an
+    exception, swap it in as ``path`` whole: an existing ``path`` is first renamed aside, the
+    staged folder renamed to ``path``, then the old one removed. On any exception (an interrupt
+    included) the staged folder is removed and ``path`` is left as it was; if the interrupt
+    falls between the two renames, the old folder is renamed back.
+
+    ``replace``: if given, only these entries of an existing ``path`` are replaced; its other
+    entries (e.g. training logs) are moved into the new folder before the swap. ``None``
+    replaces the whole folder.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=path.parent, prefix=f".{path.name}.tmp-"))
+    old = None
+    moved: list[str] = []
+    done = False
+    try:
+        yield tmp
+        os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes 0700; give the folder the usual mode
+        if path.exists():
+            if not path.is_dir():
+                raise OSError(f"{path}: exists and is not a folder")
+            if replace is not None:
+                replaced = set(replace)
+                for entry in sorted(path.iterdir()):
+                    if entry.name not in replaced and not (tmp / entry.name).exists():
+                        os.replace(entry, tmp / entry.name)
+                        moved.append(entry.name)
+            old = Path(tempfile.mkdtemp(dir=path.parent, prefix=f".{path.name}.old-"))
+            os.replace(path, old / "x")
+        os.replace(tmp, path)
+        done = True
+    finally:
+        if not done:
+            if old is not None and (old / "x").exists() and not path.exists():
+                os.replace(old / "x", path)  # interrupted between the two renames: put the old one back
+            if path.is_dir():
+                for name in moved:  # and the entries moved out of it
+                    if (tmp / name).exists() and not (path / name).exists():
+                        os.replace(tmp / name, path / name)
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
 
 
 def _umask() -> int:

@@ -62,7 +62,7 @@ from . import __version__
 from .cli import fail, user_errors
 from .data.builtin import open_dataset
 from .data.dataset import Clip, Dataset, save_dataset
-from .dynamics import SOLVERS, GestureModel, load_model, model_class
+from .dynamics import SOLVERS, GestureModel, check_same_run, load_model, model_class
 from .errors import ConfigError, SmashgError
 from .features import FeatureSpec
 from .fileio import atomic_write
@@ -444,9 +444,11 @@ def run(args, argv=None) -> Path:
     check_out(out, "rollout.json")
     given = named_clips(clips_arg, dataset, str(args.data)) if clips_arg is not None else None
 
+    setups = [load_setup(g, args.model, args.checkpoints, args.data, dataset=dataset) for g in gestures]
+    # gestures of two training runs (e.g. an interrupted `train gesture=all`) may not share a standardiser
+    check_same_run({str(st.model_dir): st.model for st in setups})
     runs = []  # (sub-folder, dataset of trajectories, config, plot arguments or None), all computed before writing
-    for g in gestures:
-        setup = load_setup(g, args.model, args.checkpoints, args.data, dataset=dataset)
+    for g, setup in zip(gestures, setups):
         runs.append(_roll(setup, args, argv, given, out / g if several else out))
     with staged_output(out, "rollout.json") as tmp:
         for g, (ds, config, plot) in zip(gestures, runs):

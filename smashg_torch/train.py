@@ -60,8 +60,8 @@ def run(cfg: DictConfig) -> dict:
         folder = Path(cfg.checkpoint_dir) / g / cfg.model.name
         held = [dataset.clips[i] for i in test_idx if g == ALL or dataset.clips[i].label == g]
         model.info["holdout"] = [c.name for c in held]
-        model.save(folder)
-        atomic_write(folder / "config.yaml", lambda tmp: Path(tmp).write_text(OmegaConf.to_yaml(cfg, resolve=True)))
+        # the folder (model.npz, model.json, config.yaml) is staged and swapped in whole
+        model.save(folder, files={"config.yaml": OmegaConf.to_yaml(cfg, resolve=True)})
         out[g] = folder
         unit = "mm" if model.feature_spec else "units"
         err = f"{np.mean([clip_metrics(model, c)['one_step'] for c in held]):.2f} {unit}" if held else "n/a (holdout=0)"

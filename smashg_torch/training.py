@@ -6,7 +6,7 @@ from typing import Iterable
 import numpy as np
 
 from .data.dataset import Dataset
-from .dynamics import GestureModel, Standardizer, TrainData, model_class, transition_pairs
+from .dynamics import GestureModel, Standardizer, TrainData, model_class, new_run_id, transition_pairs
 from .errors import ConfigError, SmashgError
 from .features import FeatureSpec
 from .states import dataset_states
@@ -67,7 +67,7 @@ def fit_models(
     in one plane); ``standardizer={"per": "label"}`` fits one per gesture instead (the pooled
     "all" model then gets its own, on all its clips), ``fit_on`` and ``constant`` choose what
     it is fitted on and how constant features are treated (:func:`fit_standardizer`).
-    :data:`STUDY_STANDARDIZER` is the study's code.
+    :data:`STUDY_STANDARDIZER` is the study's code. All models of one call share one ``run_id``.
     """
     st = standardizer_settings(standardizer)
     cls = model_class(model_name)
@@ -76,6 +76,7 @@ def fit_models(
     train_idx = list(range(len(dataset.clips))) if train_idx is None else list(train_idx)
     shared = fit_standardizer([states[i] for i in train_idx], st) if st["per"] == "shared" else None
     models = {}
+    run_id = new_run_id()  # one run: every model of this call records the same id
     for g in gestures:
         idx = [i for i in train_idx if g == ALL or dataset.clips[i].label == g]
         if not idx:
@@ -97,7 +98,7 @@ def fit_models(
             "labels": list(dataset.labels),
             "standardizer": st,
         }
-        models[g] = GestureModel(dyn, std, g, spec.to_dict() if spec else None, info)
+        models[g] = GestureModel(dyn, std, g, spec.to_dict() if spec else None, info, run_id)
         if progress is not None:
             progress(g)
     return models

@@ -1,8 +1,8 @@
 """Dynamics models ``y[t+1] = y[t] + f(y[t])`` over standardised states, registered by name."""
 from . import krr  # noqa: F401  (registers "krr"; the others are imported on first use)
-from .base import (BUILTIN_MODELS, MODEL_REGISTRY, DynamicsModel, GestureModel, Standardizer, TrainData, load_model, model_class,
-                   register, transition_pairs)
+from .base import (BUILTIN_MODELS, MODEL_REGISTRY, DynamicsModel, GestureModel, Standardizer, TrainData, check_same_run, load_model,
+                   model_class, new_run_id, register, transition_pairs)
 from .field import SOLVERS, VectorField, integrate
 
 __all__ = ["BUILTIN_MODELS", "MODEL_REGISTRY", "SOLVERS", "DynamicsModel", "GestureModel", "Standardizer", "TrainData", "VectorField",
-           "integrate", "load_model", "model_class", "register", "transition_pairs"]
+           "check_same_run", "integrate", "load_model", "model_class", "new_run_id", "register", "transition_pairs"]
