@@ -27,6 +27,7 @@ from .features import FeatureSpec
 from .fileio import atomic_write
 from .states import split_holdout
 from .labels import ALL, resolve_gestures
+from .paths import checkpoint_folder
 from .training import fit_models
 
 
@@ -51,13 +52,15 @@ def run(cfg: DictConfig) -> dict:
     trainer = OmegaConf.to_container(cfg.trainer, resolve=True)
     if not trainer.get("log_dir"):
         trainer["log_dir"] = str(Path(cfg.checkpoint_dir) / "{gesture}" / cfg.model.name / "logs")
+    # every checkpoint folder is checked (safe names, inside checkpoint_dir) before anything is trained or written
+    folders = {g: checkpoint_folder(cfg.checkpoint_dir, g, cfg.model.name) for g in gestures}
     models = fit_models(dataset, gestures, cfg.model.name, params, spec, train_idx,
                         progress=lambda g: print(f"  trained {cfg.model.name} for {g}", flush=True), trainer=trainer,
                         standardizer=_standardizer(cfg))
     out = {}
     print(f"\n{'gesture':<12} {'pairs':>6} {'held-out one-step error':>24}")
     for g, model in models.items():
-        folder = Path(cfg.checkpoint_dir) / g / cfg.model.name
+        folder = folders[g]
         held = [dataset.clips[i] for i in test_idx if g == ALL or dataset.clips[i].label == g]
         model.info["holdout"] = [c.name for c in held]
         # the folder (model.npz, model.json, config.yaml) is staged and swapped in whole

@@ -5,6 +5,11 @@ A dataset is a folder::
     DIR/dataset.json          manifest (format, version, kind, labels, dim, clips)
     DIR/<label>/<name>.npz    one clip per file, arrays only (loaded with allow_pickle=False)
 
+Labels and clip names become folder and file names, so they are checked
+(:func:`smashg_torch.paths.check_name`: letters, digits, ``_ - . +``, no leading ``.``,
+at most 128 characters), and every file the manifest names must lie inside DIR
+(after following symlinks).
+
 Each clip ``.npz`` holds
 
 - ``keypoints`` ``(T, 21, 3)`` float, metres, canonical layout (:mod:`smashg_torch.layout`)
@@ -31,6 +36,7 @@ import numpy as np
 from ..errors import DatasetError
 from ..fileio import atomic_write, read_npz
 from ..layout import NUM_KEYPOINTS
+from ..paths import check_name, resolve_inside
 
 FORMAT_NAME = "smashg-dataset"
 FORMAT_VERSION = 1
@@ -120,8 +126,14 @@ class Dataset:
         return [c for c in self.clips if c.label == label]
 
     def validate(self) -> None:
+        where = str(self.root or "dataset")
         if not self.clips:
-            raise DatasetError(f"{self.root or 'dataset'}: has no clips")
+            raise DatasetError(f"{where}: has no clips")
+        for label in self.labels:
+            check_name(label, "label", where)
+        for c in self.clips:
+            check_name(c.name, "clip name", where)
+            check_name(c.label, "label", f"{where}: clip {c.name}")
         kinds = {c.kind for c in self.clips}
         if len(kinds) > 1:
             raise DatasetError(f"{self.root or 'dataset'}: mixes hand and state clips")
@@ -202,6 +214,7 @@ def save_dataset(dataset: Dataset, root: str | os.PathLike, overwrite: bool = Fa
         entries = []
         for clip in dataset.clips:
             rel = Path(clip.label) / f"{clip.name}.npz"
+            resolve_inside(tmp / rel, tmp, f"clip {clip.name!r}")  # names are checked above; belt and braces
             save_clip(clip, tmp / rel)
             entries.append({"file": rel.as_posix(), "label": clip.label, "frames": len(clip)})
         manifest = {
@@ -243,6 +256,8 @@ def load_dataset(root: str | os.PathLike) -> Dataset:
     labels = manifest.get("labels")
     if not isinstance(labels, list) or not labels or not all(isinstance(x, str) for x in labels):
         raise DatasetError(f"{manifest_path}: 'labels' must be a non-empty list of strings")
+    for label in labels:
+        check_name(label, "label", str(manifest_path))
     entries = manifest.get("clips")
     if not isinstance(entries, list) or not entries:
         raise DatasetError(f"{manifest_path}: 'clips' must be a non-empty list")
@@ -250,7 +265,12 @@ def load_dataset(root: str | os.PathLike) -> Dataset:
     for entry in entries:
         if not isinstance(entry, dict) or "file" not in entry:
             raise DatasetError(f"{manifest_path}: every entry of 'clips' needs a 'file'")
-        clip = load_clip(root / entry["file"], labels)
+        file = entry["file"]
+        if not isinstance(file, str) or not file or Path(file).is_absolute() or ".." in Path(file).parts:
+            raise DatasetError(f"{manifest_path}: clip file {file!r} must be a relative path inside the dataset folder")
+        resolve_inside(root / file, root, f"{manifest_path}: clip file {file!r}")
+        clip = load_clip(root / file, labels)
+        check_name(clip.name, "clip name", str(root / file))
         kind = manifest.get("kind", clip.kind)
         if clip.kind != kind:
             raise DatasetError(f"{root / entry['file']}: is a {clip.kind} clip but the dataset kind is {kind!r}")
