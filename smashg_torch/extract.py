@@ -42,7 +42,9 @@ Gaps: leading and trailing frames without a hand are trimmed; inner gaps of at m
 ``--filter one-euro`` smooths the landmarks over time against jitter
 (:mod:`smashg_torch.pose.filters`; ``--min-cutoff``, ``--beta``), restarting at every gap.
 
-The dataset is built in a temporary folder and renamed to ``--out`` at the end; a bad input
+The dataset is built in a temporary folder and renamed to ``--out`` at the end (with
+``--overwrite``, the old ``--out`` is renamed aside first and removed only once the new one is
+in place, so an interrupt leaves one whole dataset, old or new); a bad input
 (missing file, unreadable video, no hand in any frame, unknown backend, ...) prints one
 ``error:`` line, exits with status 2 and writes nothing. ``--skip-bad`` skips clips without a
 hand (or rejected ones) with a warning instead.
@@ -64,6 +66,7 @@ from . import __version__
 from .cli import fail, user_errors
 from .data.dataset import Clip, Dataset, save_dataset
 from .errors import ConfigError, SmashgError
+from .fileio import staged_folder
 from .layout import NUM_KEYPOINTS
 from .pose import remote as _remote  # noqa: F401  (registers the 'remote' backend)
 from .pose.backend import available_backends, create_backend
@@ -425,6 +428,18 @@ def _unique_names(clips: list[Clip]) -> None:
             seen[key] = 1
 
 
+def write_dataset(dataset: Dataset, out: Path) -> Path:
+    """Write ``dataset`` as folder ``out``, replacing an existing one without ever leaving a
+    mix or nothing: the new dataset is built in a temporary sibling, the old ``out`` renamed
+    aside, the new one renamed in, and only then the old one removed (an interrupt between
+    the two renames puts the old one back)."""
+    out = Path(out)
+    with staged_folder(out) as tmp:
+        save_dataset(dataset, tmp, overwrite=True)  # tmp is empty: save_dataset builds beside it and renames onto it
+    dataset.root = out
+    return out
+
+
 def extract(input_path, out, *, label: str | None = None, backend: str = "mediapipe", options: ExtractOptions | None = None,
             overwrite: bool = False, skip_bad: bool = False, progress: bool | None = None, tracking: bool = True,
             device: str = "cpu", threads: int | None = None, server: str | None = None, token: str | None = None,
@@ -435,6 +450,8 @@ def extract(input_path, out, *, label: str | None = None, backend: str = "mediap
     out = Path(out)
     if out.exists() and not overwrite:
         raise ExtractError(f"{out}: already exists (pass --overwrite to replace it)")
+    if out.exists() and not out.is_dir():
+        raise ExtractError(f"{out}: exists and is not a folder; give another --out")
     if backend not in available_backends():
         raise ConfigError(f"unknown pose backend {backend!r}; available: {', '.join(available_backends())}")
     estimator = make_backend(backend, tracking=tracking, device=device, threads=threads, server=server, token=token)
@@ -458,7 +475,7 @@ def extract(input_path, out, *, label: str | None = None, backend: str = "mediap
     _unique_names(clips)
     labels = sorted({c.label for c in clips})
     dataset = Dataset(clips, labels, description=f"hand keypoints extracted from {input_path} by smashg_torch.extract ({backend})")
-    save_dataset(dataset, out, overwrite=overwrite)
+    write_dataset(dataset, out)
     for c in clips:
         p = c.provenance
         log(f"{c.label}/{c.name}: {len(c)} frames at {c.fps:g} fps, hand detected in {p['detected_frames']} "

@@ -258,3 +258,84 @@ def test_command_line_bad_input_and_refused_server(videos, tmp_path):
         assert r.returncode == 2 and message in r.stderr, r.stderr
         assert r.stderr.strip().count("\n") == 0 and "Traceback" not in r.stderr
         assert not (tmp_path / "o").exists()
+
+
+# --------------------------------------------------------------------------- --overwrite never leaves a torn dataset
+
+
+def _small_dataset(label, n=2, seed=0):
+    from smashg_torch.data import Clip, Dataset
+
+    rng = np.random.default_rng(seed)
+    clips = [Clip(f"{label}{i}", label, np.ones(5, bool), states=rng.normal(size=(5, 3)), handedness="unknown") for i in range(n)]
+    return Dataset(clips, [label])
+
+
+def _intact(path, label):
+    ds = load_dataset(path)
+    assert sorted(c.name for c in ds.clips) == [f"{label}0", f"{label}1"]
+    return ds
+
+
+@pytest.mark.parametrize("step", ["new in", "old aside"])
+def test_overwrite_interrupted_at_a_rename_keeps_the_old_dataset(tmp_path, monkeypatch, step):
+    import smashg_torch.extract as extract_mod
+
+    out = tmp_path / "ds"
+    extract_mod.write_dataset(_small_dataset("old"), out)
+    real, fired = os.replace, []
+
+    def replace(src, dst):  # the interrupt comes once, at this rename
+        src, dst = Path(src), Path(dst)
+        if not fired and ((step == "new in" and dst == out) or (step == "old aside" and src == out)):
+            fired.append(1)
+            raise KeyboardInterrupt
+        return real(src, dst)
+
+    monkeypatch.setattr(os, "replace", replace)
+    with pytest.raises(KeyboardInterrupt):
+        extract_mod.write_dataset(_small_dataset("new"), out)
+    monkeypatch.undo()
+    assert fired
+    _intact(out, "old")
+    assert [p.name for p in tmp_path.iterdir()] == ["ds"]  # no temporary or set-aside folder left
+
+
+def test_overwrite_interrupted_while_removing_the_old_one_has_the_new_dataset_whole(tmp_path, monkeypatch):
+    import shutil
+
+    import smashg_torch.extract as extract_mod
+
+    out = tmp_path / "ds"
+    extract_mod.write_dataset(_small_dataset("old"), out)
+
+    real_rmtree = shutil.rmtree
+
+    def rmtree(path, *a, **k):  # the interrupt comes while the set-aside old dataset is removed
+        if Path(path).name.startswith(".ds.old-"):
+            raise KeyboardInterrupt
+        return real_rmtree(path, *a, **k)
+
+    monkeypatch.setattr(shutil, "rmtree", rmtree)
+    with pytest.raises(KeyboardInterrupt):
+        extract_mod.write_dataset(_small_dataset("new"), out)
+    monkeypatch.undo()
+    _intact(out, "new")  # the manifest names exactly the clips that are there
+
+
+def test_overwrite_through_the_command_replaces_the_dataset(videos, tmp_path, capsys):
+    out = tmp_path / "ds"
+    from smashg_torch.extract import write_dataset
+
+    write_dataset(_small_dataset("old"), out)
+    with pytest.raises(SystemExit) as exc:  # without --overwrite it is refused
+        extract(videos["moving"], "--out", out, "--label", "ok")
+    assert exc.value.code == 2
+    _intact(out, "old")
+    extract(videos["moving"], "--out", out, "--label", "ok", "--overwrite")
+    ds = load_dataset(out)
+    assert [c.label for c in ds.clips] == ["ok"] and [p.name for p in tmp_path.iterdir()] == ["ds"]
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(SystemExit):
+        extract(videos["moving"], "--out", tmp_path / "file", "--label", "ok", "--overwrite")
+    assert "not a folder" in capsys.readouterr().err and (tmp_path / "file").read_text() == "x"
