@@ -524,10 +524,18 @@ def fit_keypoints(keypoints, mask=None, hand: str | HandModel = "builtin", *, ma
 
 
 def save_poses(path, poses: dict) -> Path:
-    """Write the POSES arrays and ``meta`` to ``path`` (.npz) atomically."""
+    """Write the POSES arrays and ``meta`` to exactly ``path`` (an .npz archive, whatever the
+    name ends with) atomically: under a temporary name beside it, then renamed."""
     arrays = {k: np.asarray(poses[k]) for k in POSE_ARRAYS}
     arrays["meta"] = np.array(poses["meta"] if isinstance(poses["meta"], str) else json.dumps(poses["meta"]))
-    return atomic_write(path, lambda tmp: np.savez(tmp, **arrays))
+
+    def write(tmp):
+        # through an open file: np.savez given a name without ".npz" would add the suffix and
+        # write another file, leaving ``tmp`` empty
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **arrays)
+
+    return atomic_write(path, write)
 
 
 def load_poses(path) -> dict:
@@ -604,7 +612,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m smashg_torch.ik", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("input", type=Path, help="a clip .npz, or a dataset folder (with --clip)")
-    p.add_argument("--out", type=Path, required=True, help="POSES.npz to write")
+    p.add_argument("--out", type=Path, required=True, help="POSES.npz to write (exactly this path; no suffix is added)")
     p.add_argument("--clip", help="clip name inside a dataset folder")
     p.add_argument("--hand", default="builtin", help=f"hand model: {' | '.join(HAND_MODELS)} (default builtin)")
     p.add_argument("--mano-dir", type=Path, help="folder with your MANO_LEFT.pkl / MANO_RIGHT.pkl (for --hand mano)")

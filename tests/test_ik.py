@@ -195,6 +195,34 @@ def test_cli_writes_poses(tmp_path, clip_file, capsys):
     assert (tmp_path / "p2.npz").is_file()
 
 
+def test_out_without_npz_suffix_is_written_exactly_there(tmp_path, clip_file, capsys):
+    path, _ = clip_file
+    out = tmp_path / "o" / "poses"
+    out.parent.mkdir()
+    out.write_bytes(b"old")  # an existing file of that name is replaced by the result
+    assert main([str(path), "--out", str(out), "--iters", "3"]) == 0
+    assert load_poses(out)["hand_pose"].shape == (30, 45)
+    assert [p.name for p in out.parent.iterdir()] == ["poses"]  # no poses.npz, no temporary file
+    assert str(out) in capsys.readouterr().out
+
+
+def test_an_interrupted_poses_write_leaves_the_old_file_and_no_temporary(tmp_path, clip_file, hand, monkeypatch):
+    _, clip = clip_file
+    poses = fit_keypoints(clip.keypoints, clip.mask, hand, iters=2, log=lambda m: None)
+    (tmp_path / "o").mkdir()
+    out = tmp_path / "o" / "poses"
+    out.write_bytes(b"old")
+
+    def savez(file, **arrays):
+        file.write(b"partial")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(np, "savez", savez)
+    with pytest.raises(KeyboardInterrupt):
+        save_poses(out, poses)
+    assert out.read_bytes() == b"old" and [p.name for p in out.parent.iterdir()] == ["poses"]
+
+
 @pytest.mark.parametrize(
     "extra, message",
     [
