@@ -2,9 +2,14 @@
 
 The model files cannot be shipped; point ``mano_dir`` at the folder that holds them (or at
 one .pkl). They are Python 2 pickles whose ``shapedirs`` is a chumpy object; chumpy does not
-import on current Python/numpy, so the file is read with a restricted unpickler that maps
-chumpy classes to a stub holding their state and allows only numpy, scipy.sparse and a few
-builtins (anything else is refused). The arrays are then cached as a plain ``.npz`` (next to
+import on current Python/numpy, and a pickle can run any code it names, so the file is read
+with a restricted unpickler that knows only the exact globals a MANO file holds (numpy's
+``_reconstruct`` / ``ndarray`` / ``dtype`` / ``scalar``, ``scipy.sparse.csc_matrix``, chumpy's
+``Ch``, and copyreg / ``_codecs.encode`` / ``object`` / ``set`` as pickles use them). Each maps
+to an inert stand-in of this module that only records its arguments; the numpy arrays and the
+sparse matrix are built after the whole pickle is read, from plain bytes, numeric dtypes (object
+arrays are refused) and checked shapes. Any other global is refused with an error naming it,
+before anything of the file is used. The arrays are then cached as a plain ``.npz`` (next to
 the pkl, or in ``cache_dir`` / ``~/.cache/smashg_torch/mano`` if that folder is read-only),
 keyed by the pkl's sha256.
 
@@ -15,9 +20,10 @@ released files (the x displacement of the right hand, not mirrored) and is multi
 from __future__ import annotations
 
 import hashlib
+import math
 import os
 import pickle
-import warnings
+import re
 from pathlib import Path
 
 import numpy as np
@@ -45,8 +51,15 @@ _SPEC = (
 REQUIRED_KEYS = tuple(k for k, _ in _SPEC)
 
 
+class _Refused(pickle.UnpicklingError):
+    """The pickle asks for something a MANO model file does not hold (the message says what)."""
+
+
 class _ChumpyStub:
-    """Stands in for any chumpy class while unpickling; keeps the pickled arguments and state."""
+    """Stands in for chumpy's ``Ch`` while unpickling; keeps the pickled arguments and state."""
+
+    _args: tuple = ()
+    _state: dict = {}
 
     def __init__(self, *args, **kwargs):
         self._args, self._state = args, {}
@@ -56,33 +69,196 @@ class _ChumpyStub:
 
     def array(self) -> np.ndarray | None:
         """The stored value: chumpy keeps a plain ``Ch``'s array in its state as ``x``."""
-        x = self._state.get("x")
+        x = _resolve(self._state.get("x"))
         if isinstance(x, np.ndarray):
             return x
-        for a in getattr(self, "_args", ()):
+        for a in self._args:
+            a = _resolve(a)
             if isinstance(a, np.ndarray):
                 return a
         return None
 
 
-_ALLOWED_BUILTINS = {"object", "set", "frozenset", "list", "dict", "tuple", "slice", "complex", "float", "int", "bool", "bytearray", "range"}
+class _SparseStub:
+    """Stands in for ``scipy.sparse.csc_matrix`` while unpickling: its state (``data``, ``indices``,
+    ``indptr``, ``_shape``) is checked and turned into a real matrix only after the pickle is read."""
+
+    _state: dict = {}
+
+    def __init__(self, *args, **kwargs):
+        if args or kwargs:
+            raise _Refused("refusing to call scipy.sparse.csc_matrix with arguments (a pickled matrix has none)")
+        self._state = {}
+
+    def __setstate__(self, state):
+        if not isinstance(state, dict):
+            raise _Refused("refusing a scipy.sparse.csc_matrix whose state is not a dict")
+        self._state = state
+
+    def matrix(self):
+        import scipy.sparse
+
+        st = self._state
+        shape = st.get("_shape", st.get("shape"))
+        parts = [_resolve(st.get(k)) for k in ("data", "indices", "indptr")]
+        if not (isinstance(shape, tuple) and len(shape) == 2 and all(type(n) is int and n >= 0 for n in shape)):
+            raise _Refused(f"refusing a scipy.sparse.csc_matrix with shape {shape!r}")
+        if not all(isinstance(a, np.ndarray) and a.ndim == 1 for a in parts):
+            raise _Refused("refusing a scipy.sparse.csc_matrix whose data / indices / indptr are not 1-d arrays")
+        if not all(a.dtype.kind in "iu" for a in parts[1:]):
+            raise _Refused("refusing a scipy.sparse.csc_matrix with non-integer indices")
+        m = scipy.sparse.csc_matrix(tuple(parts), shape=shape)
+        m.check_format(full_check=True)  # indices in range, indptr monotonic: toarray() must not read out of bounds
+        return m
+
+
+#: dtype codes a numpy pickle names (``numpy.dtype('f8', False, True)``): bool, integers, floats, complex, bytes, str
+_DTYPE_CODE = re.compile(r"[biufc][0-9]{1,2}|[SU][0-9]{1,9}")
+
+
+class _DtypeStub:
+    """``numpy.dtype(code, align, copy)`` as pickled, with its state (byte order); built after loading."""
+
+    def __init__(self, code, align=False, copy=False, *rest):
+        if not isinstance(code, str) or not _DTYPE_CODE.fullmatch(code) or rest:
+            what = "an object" if isinstance(code, str) and code.startswith("O") else "this"
+            raise _Refused(f"refusing numpy.dtype({code!r}): {what} dtype is not part of a MANO model file "
+                           "(only plain numeric / string arrays; object arrays are never loaded)")
+        self.code, self.order = code, "="
+
+    def __setstate__(self, state):
+        if not (isinstance(state, tuple) and len(state) >= 5 and state[1] in ("<", ">", "|", "=")
+                and state[2] is None and state[3] is None and state[4] is None):
+            raise _Refused(f"refusing numpy.dtype({self.code!r}) with a structured or sub-array state")
+        self.order = state[1]
+
+    def dtype(self) -> np.dtype:
+        dt = np.dtype(self.code)
+        return dt.newbyteorder(self.order) if self.order in "<>" else dt
+
+
+class _ArrayStub:
+    """An ndarray as pickled (``_reconstruct(ndarray, (0,), b'b')`` + state); built after loading."""
+
+    def __init__(self):
+        self.state = None
+
+    def __setstate__(self, state):
+        self.state = state
+
+    def array(self) -> np.ndarray:
+        st = self.state
+        if isinstance(st, tuple) and len(st) == 5:
+            st = st[1:]  # (version, shape, dtype, is_fortran, data)
+        if not (isinstance(st, tuple) and len(st) == 4):
+            raise _Refused("refusing a numpy array without its (shape, dtype, order, data) state")
+        shape, dtype, fortran, raw = st
+        if not isinstance(dtype, _DtypeStub):
+            raise _Refused(f"refusing a numpy array whose dtype is {type(dtype).__name__}, not numpy.dtype")
+        dt = dtype.dtype()
+        if isinstance(raw, str):  # a Python 2 str read with encoding='latin1'
+            raw = raw.encode("latin1")
+        if not isinstance(raw, (bytes, bytearray)):
+            raise _Refused(f"refusing a numpy array whose data is {type(raw).__name__}, not bytes (object arrays are never loaded)")
+        if not (isinstance(shape, tuple) and all(type(n) is int and n >= 0 for n in shape)) or not isinstance(fortran, (bool, int)):
+            raise _Refused(f"refusing a numpy array with shape {shape!r}")
+        if len(raw) != math.prod(shape) * dt.itemsize:
+            raise _Refused(f"refusing a numpy array of shape {shape} {dt} with {len(raw)} bytes of data")
+        return np.frombuffer(bytes(raw), dtype=dt).reshape(shape, order="F" if fortran else "C").copy()
+
+
+class _ScalarStub:
+    """``numpy.core.multiarray.scalar(dtype, data)`` as pickled; built after loading."""
+
+    def __init__(self, dtype, data=None):
+        if not isinstance(dtype, _DtypeStub) or not isinstance(data, (str, bytes)):
+            raise _Refused("refusing numpy scalar() with something else than a plain dtype and its bytes")
+        self.dtype, self.data = dtype, data.encode("latin1") if isinstance(data, str) else data
+
+    def value(self):
+        dt = self.dtype.dtype()
+        if len(self.data) != dt.itemsize:
+            raise _Refused(f"refusing a numpy {dt} scalar with {len(self.data)} bytes")
+        return np.frombuffer(self.data, dtype=dt)[0]
+
+
+class _NdarrayToken:
+    """What ``numpy.ndarray`` unpickles to: only ``_reconstruct`` accepts it; calling it is refused."""
+
+    def __call__(self, *args, **kwargs):
+        raise _Refused("refusing to call numpy.ndarray directly (a pickled array is built by _reconstruct)")
+
+
+_NDARRAY = _NdarrayToken()
+
+
+def _reconstruct(cls, shape=None, typecode=None, *rest):
+    if cls is not _NDARRAY or shape != (0,) or typecode not in (b"b", "b") or rest:
+        raise _Refused(f"refusing numpy _reconstruct({getattr(cls, '__name__', type(cls).__name__)}, {shape!r}, {typecode!r}): "
+                       "not how a pickled numpy array starts")
+    return _ArrayStub()
+
+
+def _copyreg_reconstructor(cls, base=None, state=None):
+    if cls not in (_ChumpyStub, _SparseStub) or base is not object or state is not None:
+        raise _Refused("refusing copy_reg._reconstructor with something else than a chumpy Ch / csc_matrix and object")
+    return cls.__new__(cls)
+
+
+def _copyreg_newobj(cls, *args):
+    if cls not in (_ChumpyStub, _SparseStub) or args:
+        raise _Refused("refusing copy_reg.__newobj__ with something else than a chumpy Ch / csc_matrix")
+    return cls.__new__(cls)
+
+
+def _codecs_encode(text, encoding="utf-8", errors="strict"):
+    if not isinstance(text, str) or encoding not in ("latin1", "latin-1") or errors != "strict":
+        raise _Refused(f"refusing _codecs.encode(..., {encoding!r}) (a Python 3 pickle only uses it for latin1 bytes)")
+    return text.encode("latin1")
+
+
+def _resolve(value):
+    """A stub from unpickling -> the real numpy / scipy value (anything else as it is)."""
+    if isinstance(value, _ArrayStub):
+        return value.array()
+    if isinstance(value, _ScalarStub):
+        return value.value()
+    if isinstance(value, _DtypeStub):
+        return value.dtype()
+    if isinstance(value, _SparseStub):
+        return value.matrix()
+    return value
+
+
+#: (module, name) -> what it unpickles to: the exact globals a MANO file needs, nothing by prefix
+_ALLOWED_GLOBALS = {
+    **{(m, "_reconstruct"): _reconstruct for m in ("numpy.core.multiarray", "numpy._core.multiarray")},
+    **{(m, "scalar"): _ScalarStub for m in ("numpy.core.multiarray", "numpy._core.multiarray")},
+    ("numpy", "ndarray"): _NDARRAY,
+    ("numpy", "dtype"): _DtypeStub,
+    **{(m, "csc_matrix"): _SparseStub for m in ("scipy.sparse.csc", "scipy.sparse._csc", "scipy.sparse")},
+    **{(m, "Ch"): _ChumpyStub for m in ("chumpy.ch", "chumpy")},
+    **{(m, "_reconstructor"): _copyreg_reconstructor for m in ("copy_reg", "copyreg")},
+    **{(m, "__newobj__"): _copyreg_newobj for m in ("copy_reg", "copyreg")},
+    ("_codecs", "encode"): _codecs_encode,
+    **{(m, "object"): object for m in ("builtins", "__builtin__")},  # only as _reconstructor's base
+    **{(m, "set"): set for m in ("builtins", "__builtin__")},  # chumpy's Ch state holds a set
+}
+#: what a MANO model file may contain, for the error message
+_MAY_CONTAIN = "a MANO .pkl may hold only numeric numpy arrays, scipy.sparse.csc_matrix and chumpy Ch"
 
 
 class _ManoUnpickler(pickle.Unpickler):
-    def find_class(self, module: str, name: str):
-        if module == "chumpy" or module.startswith("chumpy."):
-            return _ChumpyStub
-        if module.split(".")[0] == "numpy":
-            return super().find_class(module, name)
-        if module.startswith("scipy.sparse"):  # old files name scipy.sparse.csc, deprecated since
-            import scipy.sparse
+    """Builds only inert stand-ins (:data:`_ALLOWED_GLOBALS`); numpy / scipy values are made after loading."""
 
-            return getattr(scipy.sparse, name) if hasattr(scipy.sparse, name) else super().find_class(module, name)
-        if module in ("copyreg", "copy_reg") and name in ("_reconstructor", "__newobj__") or (module, name) == ("_codecs", "encode"):
-            return super().find_class(module, name)
-        if module in ("builtins", "__builtin__") and name in _ALLOWED_BUILTINS:
-            return super().find_class(module, name)
-        raise pickle.UnpicklingError(f"refusing to load {module}.{name} (not part of a MANO model file)")
+    def find_class(self, module: str, name: str):
+        try:
+            return _ALLOWED_GLOBALS[(module, name)]
+        except (KeyError, TypeError):
+            raise _Refused(f"refusing to load {module}.{name} (not part of a MANO model file; {_MAY_CONTAIN})") from None
+
+    def persistent_load(self, pid):
+        raise _Refused("refusing a persistent id (not part of a MANO model file)")
 
 
 def _dense(value, key: str, path: Path) -> np.ndarray:
@@ -91,12 +267,14 @@ def _dense(value, key: str, path: Path) -> np.ndarray:
         if arr is None:
             raise HandModelError(f"{path}: '{key}' is a chumpy expression, not a stored array; cannot read it without chumpy")
         return arr
+    value = _resolve(value)
     if hasattr(value, "toarray"):  # scipy.sparse
         return np.asarray(value.toarray())
-    try:
+    if isinstance(value, np.ndarray):
+        return value
+    if isinstance(value, (int, float, np.generic)):
         return np.asarray(value)
-    except Exception as exc:  # pragma: no cover - odd objects
-        raise HandModelError(f"{path}: '{key}' is not an array ({type(value).__name__}: {exc})") from None
+    raise HandModelError(f"{path}: '{key}' is not an array ({type(value).__name__})")
 
 
 def read_mano_pkl(path: str | os.PathLike) -> dict[str, np.ndarray]:
@@ -105,9 +283,10 @@ def read_mano_pkl(path: str | os.PathLike) -> dict[str, np.ndarray]:
     if not path.is_file():
         raise HandModelError(f"{path}: MANO model file not found")
     try:
-        with open(path, "rb") as fh, warnings.catch_warnings():
-            warnings.simplefilter("ignore", DeprecationWarning)  # numpy.core.* names in old pickles
+        with open(path, "rb") as fh:
             data = _ManoUnpickler(fh, encoding="latin1").load()
+    except _Refused as exc:
+        raise HandModelError(f"{path}: {exc}") from None
     except HandModelError:
         raise
     except Exception as exc:
@@ -117,7 +296,12 @@ def read_mano_pkl(path: str | os.PathLike) -> dict[str, np.ndarray]:
     missing = [k for k in REQUIRED_KEYS if k not in data]
     if missing:
         raise HandModelError(f"{path}: missing key(s) {', '.join(missing)} (a MANO model file has {', '.join(REQUIRED_KEYS)})")
-    arrays = {k: _dense(data[k], k, path) for k in REQUIRED_KEYS}
+    try:
+        arrays = {k: _dense(data[k], k, path) for k in REQUIRED_KEYS}
+    except _Refused as exc:
+        raise HandModelError(f"{path}: {exc}") from None
+    except Exception as exc:  # e.g. an inconsistent csc_matrix, a stand-in made without its arguments
+        raise HandModelError(f"{path}: not a readable MANO model file ({type(exc).__name__}: {exc})") from None
     check_arrays(arrays, path)
     return arrays
 
