@@ -17,7 +17,9 @@ The command writes ``field.onnx`` (``field_float32.onnx`` with ``--float32``; ``
 _<steps>[_float32].onnx`` with ``--rollout-steps``) into the checkpoint folder
 ``<checkpoints>/<gesture>/<model>/``, and next to it ``<file>.onnx.json``: dim, model,
 gesture, dtype, and the standardiser's mean and scale, so that a deployment can map raw
-states ``x`` to ``z = (x - mean) / scale`` and back. Any
+states ``x`` to ``z = (x - mean) / scale`` and back. The graph is written under a temporary
+name and checked against torch; only a graph that passes the check is renamed to its name
+(a failed check leaves nothing, and an earlier file of that name as it was). Any
 :class:`~smashg_torch.dynamics.field.VectorField` exports: nothing here is specific to a model.
 
 The graphs are made by torch's TorchScript-based exporter (``dynamo=False``): the newer
@@ -30,6 +32,7 @@ import copy
 import io
 import json
 import os
+import tempfile
 import warnings
 from pathlib import Path
 
@@ -322,6 +325,7 @@ def sidecar(model, onnx_path, kind: str, dtype: str, opset: int, checkpoint=None
         "params": model.dynamics.params(),
         "gesture": model.gesture,
         "checkpoint": None if checkpoint is None else str(checkpoint),
+        "run_id": getattr(model, "run_id", None),
         "feature_spec": model.feature_spec,
         "standardizer": {"mean": [float(v) for v in model.standardizer.mean],
                          "scale": [float(v) for v in model.standardizer.scale]},
@@ -336,7 +340,7 @@ def export_checkpoint(folder, out=None, float32: bool = False, opset: int = DEFA
                       rollout_steps: int | None = None, delta: float = 1.0, solver: str = "euler") -> tuple[Path, Path, float]:
     """Export the model saved in ``folder``; returns (onnx path, sidecar path, max |ORT - torch|
     of ``f`` or of the rollout on 16 random states)."""
-    from .dynamics import integrate, load_model
+    from .dynamics import load_model
 
     model = load_model(folder)
     dtype = "float32" if float32 else "float64"
@@ -344,27 +348,48 @@ def export_checkpoint(folder, out=None, float32: bool = False, opset: int = DEFA
     field = model.field()
     if rollout_steps is None:
         out = Path(out) if out else Path(folder) / f"field{suffix}.onnx"
-        path = export_field(field, out, dtype, opset)
         roll = None
     else:
         _check_rollout_args(rollout_steps, delta, solver)
         out = Path(out) if out else Path(folder) / f"rollout_{solver}_{rollout_steps}{suffix}.onnx"
-        path = export_rollout(field, out, rollout_steps, delta, solver, dtype, opset)
         roll = {"steps": int(rollout_steps), "delta": float(delta), "solver": solver}
-    # check the file against torch, in the same dtype
+    # the graph is staged under a temporary name and renamed in only once it passed the check
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fd, staged = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp")
+    os.close(fd)
+    staged = Path(staged)
+    try:
+        if roll is None:
+            export_field(field, staged, dtype, opset)
+        else:
+            export_rollout(field, staged, rollout_steps, delta, solver, dtype, opset)
+        dev = _check_export(staged, out, model, field, dtype, roll)
+        meta = sidecar(model, out, "field" if roll is None else "rollout", dtype, opset, checkpoint=folder, rollout=roll)
+        os.replace(staged, out)
+    finally:
+        if staged.exists():
+            staged.unlink()
+    side = atomic_write(sidecar_path(out), lambda tmp: Path(tmp).write_text(json.dumps(meta, indent=1)))
+    return out, side, dev
+
+
+def _check_export(path, name, model, field, dtype, roll) -> float:
+    """Run the graph file ``path`` with onnxruntime against torch on 16 random states, in the
+    same dtype; the largest deviation, or an error naming ``name`` past the tolerance."""
+    from .dynamics import integrate
+
+    float32 = dtype == "float32"
     ort_field = OnnxField(path, providers=["CPUExecutionProvider"])
     z = np.random.default_rng(0).standard_normal((16, model.dim))
     torch_field = copy.deepcopy(field).to(device="cpu", dtype=DTYPES[dtype])
     with torch.no_grad():
         zt = torch.as_tensor(z, dtype=DTYPES[dtype])
-        ref = (torch_field.f(zt) if roll is None else integrate(torch_field, zt, rollout_steps, delta, solver)).numpy()
+        ref = (torch_field.f(zt) if roll is None else integrate(torch_field, zt, roll["steps"], roll["delta"], roll["solver"])).numpy()
     dev = float(np.abs(ort_field.run(z) - ref).max())
     tol = (1e-4 if float32 else 1e-8) * max(1.0, float(np.abs(ref).max()))
     if not dev <= tol:
-        raise SmashgError(f"{path}: the exported graph disagrees with torch by {dev:.3g} (> {tol:.3g})")
-    meta = sidecar(model, path, "field" if roll is None else "rollout", dtype, opset, checkpoint=folder, rollout=roll)
-    side = atomic_write(sidecar_path(path), lambda tmp: Path(tmp).write_text(json.dumps(meta, indent=1)))
-    return path, side, dev
+        raise SmashgError(f"{name}: the exported graph disagrees with torch by {dev:.3g} (> {tol:.3g}); nothing written")
+    return dev
 
 
 def parse_args(argv=None):

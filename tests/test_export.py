@@ -182,6 +182,25 @@ def run_cli(args, cwd):
                           capture_output=True, text=True, timeout=120)
 
 
+def test_a_graph_that_fails_its_check_is_not_left_behind(checkpoints, tmp_path, monkeypatch, capsys):
+    root, _ = checkpoints
+    out = tmp_path / "deploy" / "f.onnx"
+    ex.main(["--gesture", "ok", "--checkpoints", str(root), "--out", str(out)])
+    good, good_side = out.read_bytes(), Path(f"{out}.json").read_bytes()
+    capsys.readouterr()
+    monkeypatch.setattr(ex.OnnxField, "run", lambda self, z: np.full((len(z), 63), 1e3))  # the check fails
+    with pytest.raises(SystemExit) as exc:
+        ex.main(["--gesture", "ok", "--checkpoints", str(root), "--out", str(out)])
+    assert exc.value.code == 2 and "disagrees with torch" in capsys.readouterr().err
+    # the earlier graph and its sidecar are as they were, and no staged file is left
+    assert out.read_bytes() == good and Path(f"{out}.json").read_bytes() == good_side
+    assert sorted(p.name for p in out.parent.iterdir()) == ["f.onnx", "f.onnx.json"]
+    fresh = tmp_path / "new" / "g.onnx"
+    with pytest.raises(SystemExit):
+        ex.main(["--gesture", "ok", "--checkpoints", str(root), "--out", str(fresh)])
+    assert list(fresh.parent.iterdir()) == []  # a first export that fails leaves nothing
+
+
 def test_missing_checkpoint_is_one_clear_line(tmp_path):
     r = run_cli(["--gesture", "ok", "--model", "rff"], tmp_path)
     assert r.returncode == 2 and "Traceback" not in r.stderr
