@@ -62,6 +62,8 @@ from .pose.result import HandRect
 
 log = logging.getLogger("smashg_torch.serve")
 DEFAULT_MAX_PIXELS = 4096 * 4096
+#: the smallest image side accepted (the estimator needs a few pixels)
+MIN_SIDE = 8
 TOKEN_ENV = "SMASHG_POSE_TOKEN"
 
 
@@ -87,14 +89,41 @@ class _Connection:
     track: TrackState = field(default_factory=TrackState)
     tasks: set = field(default_factory=set)
     authenticated: bool = False
+    write_timeout: float = 10.0
+    ip: str = ""
+    #: has completed a valid request (with a token: has authenticated)
+    proven: bool = False
+    #: in the middle of reading a message
+    reading: bool = False
+    connected_at: float = field(default_factory=time.monotonic)
+    last_active: float = field(default_factory=time.monotonic)
+    #: payload bytes of this connection counted in the server's budget
+    queued_bytes: int = 0
+    handler: asyncio.Task | None = None
+    gone: bool = False
+
+    def abort(self) -> None:
+        """Drop the connection now: cancel its queued work, close the socket without flushing."""
+        self.gone = True
+        for task in list(self.tasks):
+            task.cancel()
+        self.writer.transport.abort()
 
     async def send(self, msg_type: int, request_id: int, body: dict | bytes, flags: int = 0) -> None:
-        if self.writer.is_closing():
+        if self.gone or self.writer.is_closing():
             return
         payload = body if isinstance(body, bytes) else json.dumps(body).encode("utf-8")
         async with self.write_lock:
             self.writer.write(pack(msg_type, request_id, payload, flags))
-            await self.writer.drain()
+            try:
+                await asyncio.wait_for(self.writer.drain(), self.write_timeout)
+            except asyncio.TimeoutError:  # the client does not read its answers
+                log.warning("%s: answers not read within %g s; dropped", self.peer, self.write_timeout)
+                self.abort()
+                raise ConnectionError("write timeout") from None
+            except (ConnectionError, OSError):
+                self.abort()
+                raise
 
     async def error(self, request_id: int, code: str, message: str, close: bool = False) -> None:
         try:
@@ -110,12 +139,17 @@ class PoseServer:
     def __init__(self, host: str = "127.0.0.1", port: int = DEFAULT_PORT, *, model: str = "full", token: str | None = None,
                  max_bytes: int = DEFAULT_MAX_BYTES, max_pixels: int = DEFAULT_MAX_PIXELS, workers: int = 2,
                  threads: int | None = None, device: str = "cpu", read_timeout: float = 10.0, idle_timeout: float = 300.0,
-                 max_in_flight: int = 16, max_clients: int = 64):
+                 max_in_flight: int = 16, max_clients: int = 64, max_per_ip: int = 32, hello_timeout: float = 5.0,
+                 write_timeout: float = 10.0, evict_after: float = 1.0, max_queued_bytes: int = 64 * 1024 * 1024):
         for name, value in (("max-bytes", max_bytes), ("max-pixels", max_pixels), ("workers", workers),
-                            ("max-in-flight", max_in_flight), ("max-clients", max_clients)):
+                            ("max-in-flight", max_in_flight), ("max-clients", max_clients), ("max-per-ip", max_per_ip),
+                            ("max-queued-bytes", max_queued_bytes)):
             if not isinstance(value, int) or value < 1:
                 raise ConfigError(f"--{name} must be a positive integer, got {value!r}")
-        for name, value in (("read-timeout", read_timeout), ("idle-timeout", idle_timeout)):
+        if max_queued_bytes < max_bytes:
+            raise ConfigError(f"--max-queued-bytes ({max_queued_bytes}) must be at least --max-bytes ({max_bytes})")
+        for name, value in (("read-timeout", read_timeout), ("idle-timeout", idle_timeout), ("hello-timeout", hello_timeout),
+                            ("write-timeout", write_timeout), ("evict-after", evict_after)):
             if not value > 0:
                 raise ConfigError(f"--{name} must be positive, got {value!r}")
         if model not in ("full", "lite"):
@@ -132,8 +166,14 @@ class PoseServer:
         self.threads = threads if threads is not None else max(1, (os.cpu_count() or 1) // workers)
         self.read_timeout, self.idle_timeout = read_timeout, idle_timeout
         self.max_in_flight, self.max_clients = max_in_flight, max_clients
+        self.max_per_ip, self.hello_timeout, self.write_timeout = max_per_ip, hello_timeout, write_timeout
+        self.evict_after, self.max_queued_bytes = evict_after, max_queued_bytes
+        #: one connection may hold at most this many queued payload bytes (a quarter of the budget)
+        self.max_queued_per_connection = max(max_bytes, max_queued_bytes // 4)
+        self._queued_bytes = 0
         self.address: tuple[str, int] | None = None
-        self.stats = {"served": 0, "errors": 0, "connections": 0, "peak_in_flight": 0}
+        self.stats = {"served": 0, "errors": 0, "connections": 0, "peak_in_flight": 0, "evicted": 0, "refused": 0,
+                      "peak_queued_bytes": 0}
         self._connections: set[_Connection] = set()
         self._server: asyncio.base_events.Server | None = None
         self._pool = None
@@ -191,19 +231,35 @@ class PoseServer:
             "clients": len(self._connections), "in_flight": self._in_flight, "served": self.stats["served"],
             "errors": self.stats["errors"], "connections": self.stats["connections"], "peak_in_flight": self.stats["peak_in_flight"],
             "uptime_s": round(time.monotonic() - self._started, 3), "max_bytes": self.max_bytes, "auth": self.token is not None,
+            "queued_bytes": self._queued_bytes, "evicted": self.stats["evicted"], "refused": self.stats["refused"],
         }
 
     # --- connections ------------------------------------------------------------------------------
     async def _handle(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         peer = writer.get_extra_info("peername")
         peer = f"{peer[0]}:{peer[1]}" if isinstance(peer, tuple) else str(peer)
-        conn = _Connection(reader, writer, asyncio.Semaphore(self.max_in_flight), peer, authenticated=self.token is None)
+        ip = peer.rpartition(":")[0] or peer
+        conn = _Connection(reader, writer, asyncio.Semaphore(self.max_in_flight), peer, authenticated=self.token is None,
+                           write_timeout=self.write_timeout, ip=ip, handler=asyncio.current_task())
         self.stats["connections"] += 1
-        if len(self._connections) >= self.max_clients:
-            log.warning("%s: refused (already %d clients)", peer, len(self._connections))
-            await conn.error(0, "busy", f"too many clients (limit {self.max_clients})", close=True)
-            await self._close_writer(writer)
-            return
+        same_ip = [c for c in self._connections if c.ip == ip]
+        full = None
+        if len(same_ip) >= self.max_per_ip:
+            full, candidates = f"too many connections from {ip} (limit {self.max_per_ip})", same_ip
+        elif len(self._connections) >= self.max_clients:
+            full, candidates = f"too many clients (limit {self.max_clients})", list(self._connections)
+        if full is not None:
+            victim = self._evictable(candidates)
+            if victim is None:
+                self.stats["refused"] += 1
+                log.warning("%s: refused (%s)", peer, full)
+                await conn.error(0, "busy", full, close=True)
+                await self._close_writer(writer)
+                return
+            self.stats["evicted"] += 1
+            log.warning("%s: evicted (%s) to make room for %s", victim.peer, "idle" if victim.proven else "unauthenticated", peer)
+            self._connections.discard(victim)
+            victim.abort()
         self._connections.add(conn)
         log.info("%s: connected", peer)
         try:
@@ -215,10 +271,34 @@ class PoseServer:
             await conn.error(0, "internal", "internal server error", close=True)
         finally:
             self._connections.discard(conn)
+            conn.gone = True
             for task in list(conn.tasks):
                 task.cancel()
             await self._close_writer(writer)
             log.info("%s: closed", peer)
+
+    def _evictable(self, candidates: list[_Connection]) -> _Connection | None:
+        """The connection to drop for a newcomer: one that has not proven itself (no valid request, or
+        no AUTH) for ``evict_after`` seconds, oldest first; else one idle (nothing being read or
+        processed) for ``evict_after`` seconds, longest idle first; else None."""
+        now = time.monotonic()
+        unproven = [c for c in candidates if not c.proven and now - c.connected_at >= self.evict_after]
+        if unproven:
+            return min(unproven, key=lambda c: c.connected_at)
+        idle = [c for c in candidates if not c.reading and not c.tasks and now - c.last_active >= self.evict_after]
+        return min(idle, key=lambda c: c.last_active) if idle else None
+
+    def _reserve(self, conn: _Connection, n: int) -> bool:
+        if self._queued_bytes + n > self.max_queued_bytes or conn.queued_bytes + n > self.max_queued_per_connection:
+            return False
+        self._queued_bytes += n
+        conn.queued_bytes += n
+        self.stats["peak_queued_bytes"] = max(self.stats["peak_queued_bytes"], self._queued_bytes)
+        return True
+
+    def _release(self, conn: _Connection, n: int) -> None:
+        self._queued_bytes -= n
+        conn.queued_bytes -= n
 
     @staticmethod
     async def _close_writer(writer: asyncio.StreamWriter) -> None:
@@ -233,21 +313,58 @@ class PoseServer:
         log.warning("%s: %s (%s); disconnecting", conn.peer, message, code)
         await conn.error(request_id, code, message, close=True)
 
+    async def _acquire_slot(self, conn: _Connection) -> bool:
+        """Wait for one of the connection's pipelining slots; False when the client went away
+        meanwhile (its queued work is then cancelled by the caller)."""
+        while True:
+            try:
+                await asyncio.wait_for(conn.slots.acquire(), 0.25)
+                return True
+            except asyncio.TimeoutError:
+                if conn.gone or conn.reader.at_eof() or conn.writer.is_closing():
+                    return False
+
+    @staticmethod
+    async def _discard(reader: asyncio.StreamReader, n: int) -> None:
+        """Read and drop n bytes without buffering them (the caller bounds the time)."""
+        while n:
+            chunk = await reader.read(min(n, 65536))
+            if not chunk:
+                raise asyncio.IncompleteReadError(b"", n)
+            n -= len(chunk)
+
     async def _serve(self, conn: _Connection) -> None:
         reader = conn.reader
         while True:
-            await conn.slots.acquire()  # at most max_in_flight requests read ahead of their answers
+            if not await self._acquire_slot(conn):
+                if conn.tasks:
+                    log.info("%s: gone with %d requests queued; cancelled", conn.peer, len(conn.tasks))
+                return
             released = False
+            reserved = 0
             try:
+                # a new connection must complete its first request (with a token: its AUTH) within
+                # hello_timeout of connecting; HEALTH does not extend that
+                first_deadline = None if conn.proven else conn.connected_at + self.hello_timeout
+                wait = self.idle_timeout if first_deadline is None else min(self.idle_timeout, first_deadline - time.monotonic())
                 try:
-                    first = await asyncio.wait_for(reader.readexactly(1), self.idle_timeout)
+                    first = await asyncio.wait_for(reader.readexactly(1), max(wait, 0.001))
                 except asyncio.TimeoutError:
-                    await self._protocol_error(conn, 0, "timeout", f"idle for {self.idle_timeout:g} s")
+                    if first_deadline is not None and wait < self.idle_timeout:
+                        what = "no AUTH" if self.token is not None else "no request"
+                        await self._protocol_error(conn, 0, "timeout", f"{what} within {self.hello_timeout:g} s of connecting")
+                    else:
+                        await self._protocol_error(conn, 0, "timeout", f"idle for {self.idle_timeout:g} s")
                     return
                 except asyncio.IncompleteReadError:
                     return  # the client closed the connection between messages
+                conn.reading = True
+                # one deadline for the whole message, header and payload
+                deadline = time.monotonic() + self.read_timeout
+                if first_deadline is not None:
+                    deadline = min(deadline, max(first_deadline, time.monotonic() + 0.5))
                 try:
-                    header = first + await asyncio.wait_for(reader.readexactly(HEADER_SIZE - 1), self.read_timeout)
+                    header = first + await asyncio.wait_for(reader.readexactly(HEADER_SIZE - 1), deadline - time.monotonic())
                     magic, version, msg_type, flags, request_id, length = unpack_header(header)
                     if magic != MAGIC:
                         await self._protocol_error(conn, 0, "bad_magic", "not a smashg pose message (bad magic)")
@@ -260,7 +377,19 @@ class PoseServer:
                         await self._protocol_error(conn, request_id, "too_large",
                                                    f"message of {length} bytes exceeds the limit of {self.max_bytes}")
                         return
-                    payload = await asyncio.wait_for(reader.readexactly(length), self.read_timeout) if length else b""
+                    if not conn.authenticated and msg_type not in (AUTH, HEALTH):
+                        await asyncio.wait_for(self._discard(reader, length), deadline - time.monotonic())
+                        await self._protocol_error(conn, request_id, "unauthorized", "this server needs a token: send AUTH first")
+                        return
+                    if msg_type == ESTIMATE and length:
+                        if not self._reserve(conn, length):
+                            await asyncio.wait_for(self._discard(reader, length), deadline - time.monotonic())
+                            self.stats["errors"] += 1
+                            await conn.error(request_id, "busy", "the server's queue is full; retry later")
+                            continue
+                        reserved = length
+                    payload = (await asyncio.wait_for(reader.readexactly(length), deadline - time.monotonic())
+                               if length else b"")
                 except asyncio.TimeoutError:
                     await self._protocol_error(conn, 0, "timeout", f"message not completed within {self.read_timeout:g} s")
                     return
@@ -268,48 +397,58 @@ class PoseServer:
                     self.stats["errors"] += 1
                     log.warning("%s: disconnected mid-message (%d bytes of it read); dropped", conn.peer, len(exc.partial) + 1)
                     return
+                finally:
+                    conn.reading = False
+                conn.last_active = time.monotonic()
 
                 if msg_type == HEALTH:
+                    if self.token is None:
+                        conn.proven = True
                     await conn.send(HEALTH_REPLY, request_id, self.health())
                 elif msg_type == AUTH:
                     if self.token is None or hmac.compare_digest(payload, self.token):
-                        conn.authenticated = True
+                        conn.authenticated = conn.proven = True
                         await conn.send(OK, request_id, {"ok": True})
                     else:
                         await self._protocol_error(conn, request_id, "unauthorized", "wrong token")
                         return
-                elif not conn.authenticated:
-                    await self._protocol_error(conn, request_id, "unauthorized", "this server needs a token: send AUTH first")
-                    return
                 elif msg_type == ESTIMATE:
-                    task = asyncio.create_task(self._estimate(conn, request_id, flags, payload))
+                    conn.proven = True
+                    task = asyncio.create_task(self._estimate(conn, request_id, flags, payload, reserved))
                     conn.tasks.add(task)
                     task.add_done_callback(conn.tasks.discard)
-                    released = True  # the task releases the slot
+                    released = True  # the task releases the slot and the reserved bytes
                 else:
+                    conn.proven = True
                     self.stats["errors"] += 1
                     await conn.error(request_id, "bad_request", f"unknown message type {msg_type}")
             finally:
                 if not released:
                     conn.slots.release()
+                    if reserved:
+                        self._release(conn, reserved)
 
-    async def _estimate(self, conn: _Connection, request_id: int, flags: int, payload: bytes) -> None:
+    async def _estimate(self, conn: _Connection, request_id: int, flags: int, payload: bytes, reserved: int = 0) -> None:
         loop = asyncio.get_running_loop()
         self._in_flight += 1
         self.stats["peak_in_flight"] = max(self.stats["peak_in_flight"], self._in_flight)
         try:
             if flags & (FLAG_TRACK | FLAG_RESET):
                 async with conn.track_lock:  # FIFO: TRACK frames run in the order they arrived
+                    if conn.gone:
+                        return
                     if flags & FLAG_RESET:
                         conn.track.rect = None
                     state = conn.track if flags & FLAG_TRACK else None
                     body = await loop.run_in_executor(self._pool, self._work, payload, state)
             else:
                 body = await loop.run_in_executor(self._pool, self._work, payload, None)
+            del payload
             self.stats["served"] += 1
             await conn.send(RESULT, request_id, body)
         except BadImage as exc:
             self.stats["errors"] += 1
+            log.info("%s: request %d: %s", conn.peer, request_id, exc)
             await conn.error(request_id, "bad_image", str(exc))
         except asyncio.CancelledError:
             raise
@@ -321,6 +460,9 @@ class PoseServer:
             await conn.error(request_id, "internal", f"internal server error: {type(exc).__name__}")
         finally:
             self._in_flight -= 1
+            conn.last_active = time.monotonic()
+            if reserved:
+                self._release(conn, reserved)
             conn.slots.release()
 
     # --- in the worker threads ------------------------------------------------------------------------
@@ -329,16 +471,22 @@ class PoseServer:
             fmt, width, height = image_dimensions(payload)
         except ValueError as exc:
             raise BadImage(str(exc)) from None
-        if width < 1 or height < 1 or width * height > self.max_pixels:
-            raise BadImage(f"{fmt} image of {width}x{height} pixels is outside the limit (1 .. {self.max_pixels} pixels)")
+        if width < MIN_SIDE or height < MIN_SIDE or width * height > self.max_pixels:
+            raise BadImage(f"{fmt} image of {width}x{height} pixels is outside the limits (sides of at least {MIN_SIDE}, "
+                           f"at most {self.max_pixels} pixels)")
         image = cv2.imdecode(np.frombuffer(payload, np.uint8), cv2.IMREAD_COLOR)
         if image is None:
             raise BadImage(f"cannot decode the {fmt} image")
+        if image.shape[1] != width or image.shape[0] != height:
+            raise BadImage(f"the {fmt} image decodes to {image.shape[1]}x{image.shape[0]}, not the {width}x{height} of its header")
         return image
 
     def _work(self, payload: bytes, state: TrackState | None) -> bytes:
+        from .pose.estimator import ImageInputError
+
         t0 = time.perf_counter()
         image = self.decode(payload)
+        del payload
         estimator = self._estimators.get()
         try:
             hand = None
@@ -351,6 +499,8 @@ class PoseServer:
                 hand = estimator.estimate(image)
             if state is not None:
                 state.rect = rect_from_landmarks(hand.image_landmarks) if hand is not None else None
+        except ImageInputError as exc:
+            raise BadImage(str(exc)) from None
         finally:
             self._estimators.put(estimator)
         ms = (time.perf_counter() - t0) * 1000
@@ -441,6 +591,15 @@ def parse_args(argv=None):
     p.add_argument("--idle-timeout", type=float, default=300.0, help="seconds a silent connection is kept (default: 300)")
     p.add_argument("--max-in-flight", type=int, default=16, help="requests per connection read ahead of their answers (default: 16)")
     p.add_argument("--max-clients", type=int, default=64, help="simultaneous connections (default: 64)")
+    p.add_argument("--max-per-ip", type=int, default=32, help="simultaneous connections from one address (default: 32)")
+    p.add_argument("--hello-timeout", type=float, default=5.0,
+                   help="seconds a new connection has to complete its first request, with a token its AUTH (default: 5)")
+    p.add_argument("--write-timeout", type=float, default=10.0,
+                   help="seconds a client may leave its answers unread before it is dropped (default: 10)")
+    p.add_argument("--evict-after", type=float, default=1.0,
+                   help="when full, a newcomer replaces a connection unauthenticated or idle this long (default: 1)")
+    p.add_argument("--max-queued-bytes", type=int, default=64 * 1024 * 1024,
+                   help="payload bytes buffered for all connections together; more get busy (default: %(default)s)")
     p.add_argument("--quiet", action="store_true", help="log warnings only")
     return p.parse_args(argv)
 
@@ -452,7 +611,9 @@ def run(args) -> None:
     token = args.token if args.token is not None else os.environ.get(TOKEN_ENV) or None
     server = PoseServer(args.host, args.port, model=args.model, token=token, max_bytes=args.max_bytes, max_pixels=args.max_pixels,
                         workers=args.workers, threads=args.threads, device=args.device, read_timeout=args.read_timeout,
-                        idle_timeout=args.idle_timeout, max_in_flight=args.max_in_flight, max_clients=args.max_clients)
+                        idle_timeout=args.idle_timeout, max_in_flight=args.max_in_flight, max_clients=args.max_clients,
+                        max_per_ip=args.max_per_ip, hello_timeout=args.hello_timeout, write_timeout=args.write_timeout,
+                        evict_after=args.evict_after, max_queued_bytes=args.max_queued_bytes)
     server.load_models()
     if token is None and args.host not in ("127.0.0.1", "localhost", "::1"):
         log.warning("listening on %s without --token: anyone who can reach the port can use it", args.host)

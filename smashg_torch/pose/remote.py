@@ -84,6 +84,8 @@ MAX_RESPONSE_BYTES = 4 * 1024 * 1024
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 JPEG_SOI = b"\xff\xd8"
+#: segments image_dimensions walks before it gives up on a JPEG (real files have a few dozen)
+MAX_JPEG_SEGMENTS = 1024
 
 
 class RemoteError(SmashgError):
@@ -131,28 +133,38 @@ def image_dimensions(data: bytes) -> tuple[str, int, int]:
         width, height = struct.unpack(">II", data[16:24])
         return "png", int(width), int(height)
     if data[:2] == JPEG_SOI:
-        i = 2
-        while i + 4 <= len(data):
-            if data[i] != 0xFF:
+        # Real JPEGs have a few dozen segments before the frame header; the walk is bounded so that
+        # a payload made of millions of tiny segments or fill bytes costs microseconds, not seconds.
+        view = memoryview(data)
+        n, i = len(data), 2
+        for _ in range(MAX_JPEG_SEGMENTS):
+            if i + 4 > n:
+                break
+            if view[i] != 0xFF:
                 raise ValueError("malformed JPEG (expected a marker)")
-            marker = data[i + 1]
-            if marker == 0xFF:  # fill byte
-                i += 1
+            marker = view[i + 1]
+            if marker == 0xFF:  # fill bytes: skip the whole run at once
+                run = np.frombuffer(view[i:i + 65536], np.uint8) != 0xFF
+                if not run.any():
+                    raise ValueError("malformed JPEG (a run of fill bytes)")
+                i += int(run.argmax()) - 1
                 continue
             if marker in (0x01, *range(0xD0, 0xD8)):  # markers without a length
                 i += 2
                 continue
-            (seg_len,) = struct.unpack(">H", data[i + 2:i + 4])
+            seg_len = (view[i + 2] << 8) | view[i + 3]
             if seg_len < 2:
                 raise ValueError("malformed JPEG segment length")
             if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
-                if i + 9 > len(data):
+                if i + 9 > n:
                     break
-                height, width = struct.unpack(">HH", data[i + 5:i + 9])
+                height, width = struct.unpack(">HH", view[i + 5:i + 9])
                 return "jpeg", int(width), int(height)
             if marker == 0xDA:  # start of scan before any frame header
                 break
             i += 2 + seg_len
+        else:
+            raise ValueError(f"malformed JPEG (no frame header within {MAX_JPEG_SEGMENTS} segments)")
         raise ValueError("JPEG without a frame header")
     raise ValueError("not a JPEG or PNG image")
 

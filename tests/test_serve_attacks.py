@@ -1,0 +1,421 @@
+"""The pose server (smashg_torch.serve) against hostile clients, written from the wire format in
+smashg_torch.pose.remote: cheap refusal of hostile images, deadlines for reading and writing, the
+per-address cap with eviction of unauthenticated and idle connections, the global byte budget,
+cancelled work of vanished clients, and one combined attack during which good clients are served."""
+import json
+import os
+import socket
+import struct
+import threading
+import time
+import zlib
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from smashg_torch.pose.remote import (AUTH, ERROR, ESTIMATE, FLAG_CLOSE, HEADER, HEALTH, HEALTH_REPLY, MAGIC, RESULT,
+                                      RemoteError, RemoteHands, image_dimensions, pack)
+from smashg_torch.serve import ServerThread
+
+ROOT = Path(__file__).resolve().parents[1]
+PHOTO_BYTES = (ROOT / "tests" / "fixtures" / "handSrc.jpg").read_bytes()
+MB = 1024 * 1024
+
+
+def raw(address, timeout=10.0) -> socket.socket:
+    s = socket.create_connection(address, timeout=timeout)
+    s.settimeout(timeout)
+    return s
+
+
+def read_message(s):
+    """(type, flags, id, JSON body) of the next message, or None at the end of the stream."""
+    def exactly(n):
+        data = b""
+        while len(data) < n:
+            chunk = s.recv(n - len(data))
+            if not chunk:
+                return None
+            data += chunk
+        return data
+
+    header = exactly(HEADER.size)
+    if header is None:
+        return None
+    magic, _, msg_type, flags, rid, length = HEADER.unpack(header)
+    assert magic == MAGIC
+    body = exactly(length) if length else b""
+    return msg_type, flags, rid, json.loads(body) if body else {}
+
+
+def closed_by_server(s) -> bool:
+    try:
+        while True:
+            chunk = s.recv(65536)
+            if not chunk:
+                return True
+    except (ConnectionResetError, BrokenPipeError):
+        return True
+    except socket.timeout:
+        return False
+
+
+def png_bytes(width, height):
+    return cv2.imencode(".png", np.full((height, width, 3), 100, np.uint8))[1].tobytes()
+
+
+def png_bomb(side=20000) -> bytes:
+    """A small PNG (1-bit gray, all black) that decodes to side x side pixels."""
+    def chunk(kind, data):
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+
+    row = b"\0" * (1 + (side + 7) // 8)
+    z = zlib.compressobj(9)
+    idat = b"".join(z.compress(row) for _ in range(side)) + z.flush()
+    ihdr = struct.pack(">IIBBBBB", side, side, 1, 0, 0, 0, 0)
+    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", idat) + chunk(b"IEND", b"")
+
+
+def marker_payload(n=8 * MB) -> bytes:
+    """An 8 MB 'JPEG' of nothing but tiny comment segments (the old header walker's worst case)."""
+    return (b"\xff\xd8" + b"\xff\xfe\x00\x02" * (n // 4))[:n]
+
+
+def rss_mb() -> float:
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    return 0.0
+
+
+@pytest.fixture(scope="module")
+def server():
+    with ServerThread(workers=2, threads=1, read_timeout=1.5, hello_timeout=1.5, write_timeout=1.5, evict_after=0.3,
+                      max_in_flight=4, max_clients=16, max_per_ip=8, max_queued_bytes=16 * MB) as srv:
+        yield srv
+
+
+def good_answer(srv, token=None):
+    with RemoteHands(srv.server, token=token, timeout=30) as c:
+        hand = c.submit_encoded(PHOTO_BYTES).result(30)
+    assert hand is not None
+    return hand
+
+
+# --- (a) images -------------------------------------------------------------------------------------
+def test_jpeg_header_walk_is_bounded():
+    for payload in (marker_payload(), b"\xff\xd8" + b"\xff" * (8 * MB), b"\xff\xd8" + b"\xff\xd0" * (4 * MB)):
+        t0 = time.perf_counter()
+        with pytest.raises(ValueError, match="malformed JPEG"):
+            image_dimensions(payload)
+        assert time.perf_counter() - t0 < 0.05
+    assert image_dimensions(PHOTO_BYTES) == ("jpeg", 640, 480)
+    # fill bytes before a frame header are still allowed
+    assert image_dimensions(b"\xff\xd8\xff\xff\xff\xc0\x00\x11\x08\x00\x1e\x00\x32") == ("jpeg", 50, 30)
+
+
+def test_degenerate_and_bomb_images_get_bad_image_without_a_traceback(server, caplog):
+    bomb = png_bomb()
+    assert len(bomb) < 200_000
+    s = raw(server.address)
+    cases = {1: png_bytes(1, 1), 2: png_bytes(5000, 1), 3: png_bytes(1, 5000),
+             4: cv2.imencode(".jpg", np.zeros((1, 5000, 3), np.uint8))[1].tobytes(), 5: bomb, 6: marker_payload()}
+    t0 = time.perf_counter()
+    with caplog.at_level("INFO", logger="smashg_torch.serve"):
+        for rid, payload in cases.items():
+            s.sendall(pack(ESTIMATE, rid, payload))
+        answers = {}
+        for _ in cases:
+            msg_type, flags, rid, body = read_message(s)
+            assert msg_type == ERROR and not flags & FLAG_CLOSE, body
+            answers[rid] = body
+    assert time.perf_counter() - t0 < 5
+    assert {r: a["code"] for r, a in answers.items()} == {r: "bad_image" for r in cases}
+    assert "1x1" in answers[1]["error"] and "20000x20000" in answers[5]["error"]
+    assert not [r for r in caplog.records if r.exc_info or r.levelname in ("ERROR", "CRITICAL")]
+    s.sendall(pack(ESTIMATE, 9, PHOTO_BYTES))  # the connection still works
+    assert read_message(s)[0] == RESULT
+    s.close()
+
+
+# --- (b) deadlines ----------------------------------------------------------------------------------
+def test_a_client_that_never_reads_is_dropped(server):
+    s = socket.socket()
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    s.connect(server.address)
+    s.settimeout(0.5)
+    request = pack(HEALTH, 1) * 256
+    t0 = time.monotonic()
+    dropped = False
+    while time.monotonic() - t0 < 20:
+        try:
+            s.sendall(request)
+        except socket.timeout:
+            continue
+        except (BrokenPipeError, ConnectionResetError):
+            dropped = True
+            break
+    s.close()
+    assert dropped
+    assert time.monotonic() - t0 < 12
+    good_answer(server)
+
+
+def test_the_first_request_has_a_short_deadline(server):
+    s = raw(server.address)
+    t0 = time.monotonic()
+    msg_type, flags, _, body = read_message(s)
+    assert msg_type == ERROR and body["code"] == "timeout" and "of connecting" in body["error"] and flags & FLAG_CLOSE
+    assert 1.0 < time.monotonic() - t0 < 4
+    s.close()
+
+
+def test_one_deadline_for_header_and_payload(server):
+    s = raw(server.address)
+    s.sendall(pack(HEALTH, 1))  # a first request, so only the frame deadline applies
+    read_message(s)
+    frame = pack(ESTIMATE, 2, PHOTO_BYTES)
+    t0 = time.monotonic()
+    s.sendall(frame[:15])  # the header but one byte
+    time.sleep(1.0)
+    s.sendall(frame[15:16])  # the header is complete after 1 s; the payload follows slowly
+    answer = None
+    for k in range(16, 40):
+        try:
+            s.sendall(frame[k:k + 1])
+        except (BrokenPipeError, ConnectionResetError):
+            break
+        s.settimeout(0.1)
+        try:
+            answer = read_message(s)
+            break
+        except socket.timeout:
+            pass
+    s.settimeout(10)
+    if answer is None:
+        answer = read_message(s)
+    assert answer[0] == ERROR and answer[3]["code"] == "timeout"
+    assert time.monotonic() - t0 < 2.5  # 1.5 s for the whole frame, not 1.5 s for each part
+    s.close()
+
+
+# --- (c) connection caps ----------------------------------------------------------------------------
+def test_idle_connections_do_not_lock_out_a_good_client(server):
+    held = []
+    try:
+        for _ in range(200):
+            try:
+                held.append(raw(server.address, timeout=2))
+            except OSError:
+                pass
+        time.sleep(0.4)  # older than evict_after
+        t0 = time.monotonic()
+        good_answer(server)
+        assert time.monotonic() - t0 < 5
+        health = server.pose_server.health()
+        assert health["evicted"] >= 1 and health["refused"] >= 1 and health["clients"] <= 8
+    finally:
+        for s in held:
+            s.close()
+
+
+def test_health_does_not_keep_an_unauthenticated_connection():
+    with ServerThread(workers=1, threads=1, token="t0k", hello_timeout=1.0, read_timeout=1.0) as srv:
+        s = raw(srv.address)
+        t0 = time.monotonic()
+        answer = None
+        while time.monotonic() - t0 < 5:
+            try:
+                s.sendall(pack(HEALTH, 1))
+                answer = read_message(s)
+            except (BrokenPipeError, ConnectionResetError):
+                break
+            if answer is None or answer[0] != HEALTH_REPLY:
+                break
+            time.sleep(0.2)
+        assert answer is not None and answer[0] == ERROR and answer[3]["code"] == "timeout"
+        assert time.monotonic() - t0 < 3
+        s.close()
+        good_answer(srv, token="t0k")
+
+
+# --- (d) budget and cancellation ---------------------------------------------------------------------
+def test_the_global_byte_budget_answers_busy():
+    with ServerThread(workers=1, threads=1, max_bytes=2 * MB, max_queued_bytes=4 * MB, max_in_flight=16) as srv:
+        noise = np.random.default_rng(0).integers(0, 256, (1000, 1000, 3), np.uint8)
+        big = cv2.imencode(".jpg", noise, [cv2.IMWRITE_JPEG_QUALITY, 95])[1].tobytes()  # ~1.5 MB, really decoded
+        assert MB < len(big) < 2 * MB
+        sockets = [raw(srv.address) for _ in range(3)]
+        for s in sockets:
+            s.sendall(b"".join(pack(ESTIMATE, i, big) for i in range(1, 9)))
+        codes = []
+        for s in sockets:
+            for _ in range(8):
+                msg_type, _, _, body = read_message(s)
+                codes.append("result" if msg_type == RESULT else body["code"])
+            s.close()
+        assert "busy" in codes and "result" in codes
+        assert srv.pose_server.stats["peak_queued_bytes"] <= 4 * MB
+        deadline = time.monotonic() + 5
+        while srv.pose_server.health()["queued_bytes"] and time.monotonic() < deadline:
+            time.sleep(0.05)  # the last answers are sent just before their bytes are released
+        assert srv.pose_server.health()["queued_bytes"] == 0
+        good_answer(srv)
+
+
+def test_queued_work_of_a_vanished_client_is_cancelled():
+    with ServerThread(workers=1, threads=1, max_in_flight=4) as srv:
+        good_answer(srv)  # warm up
+        before = srv.pose_server.stats["served"]
+        s = raw(srv.address)
+        s.sendall(b"".join(pack(ESTIMATE, i, PHOTO_BYTES) for i in range(1, 41)))
+        s.close()
+        time.sleep(3)
+        assert srv.pose_server.stats["served"] - before <= 8
+        assert srv.pose_server.health()["in_flight"] == 0
+
+
+# --- (e) everything at once --------------------------------------------------------------------------
+def test_good_clients_are_served_under_attack():
+    token = "good-token"
+    stop = threading.Event()
+    bomb, markers = png_bomb(), marker_payload()
+    garbage = b"GET / HTTP/1.1\r\n\r\n" + os.urandom(256)
+
+    def loop(attack):
+        def run():
+            while not stop.is_set():
+                try:
+                    attack()
+                except OSError:
+                    time.sleep(0.05)
+        return threading.Thread(target=run, daemon=True)
+
+    with ServerThread(workers=2, threads=1, token=token, read_timeout=2, hello_timeout=2, write_timeout=2,
+                      evict_after=0.5) as srv:
+        addr = srv.address
+        reference = good_answer(srv, token)
+        rss0 = rss_mb()
+
+        def attack_garbage():
+            with raw(addr, 2) as s:
+                s.sendall(garbage)
+                closed_by_server(s)
+
+        def attack_4gb_header():
+            with raw(addr, 2) as s:
+                s.sendall(struct.pack(">4sBBHII", MAGIC, 1, ESTIMATE, 0, 1, 2 ** 32 - 1))
+                closed_by_server(s)
+
+        def attack_half_frame():
+            with raw(addr, 5) as s:
+                s.sendall(pack(AUTH, 1, token.encode()))  # even authenticated
+                s.sendall(pack(ESTIMATE, 2, PHOTO_BYTES)[:5000])
+                closed_by_server(s)
+
+        def attack_slow_sender():
+            with raw(addr, 5) as s:
+                frame = pack(ESTIMATE, 1, PHOTO_BYTES)
+                for k in range(0, len(frame), 64):
+                    if stop.is_set():
+                        break
+                    s.sendall(frame[k:k + 64])
+                    time.sleep(0.1)
+
+        def attack_bomb():
+            with raw(addr, 5) as s:
+                s.sendall(pack(AUTH, 1, token.encode()) + pack(ESTIMATE, 2, bomb))
+                read_message(s), read_message(s)
+
+        def attack_no_read():
+            s = socket.socket()
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+            s.settimeout(1)
+            s.connect(addr)
+            with s:
+                s.sendall(pack(AUTH, 1, token.encode()))
+                for i in range(16):
+                    s.sendall(pack(ESTIMATE, i + 2, PHOTO_BYTES))
+                while not stop.is_set():
+                    s.sendall(pack(HEALTH, 99) * 64)
+
+        def attack_markers():
+            with raw(addr, 10) as s:
+                s.sendall(pack(AUTH, 1, token.encode()))
+                for i in range(8):
+                    s.sendall(pack(ESTIMATE, i + 2, markers))
+                time.sleep(0.5)
+
+        idle = []
+
+        def attack_idle():
+            while len(idle) < 200 and not stop.is_set():
+                try:
+                    idle.append(raw(addr, 1))
+                except OSError:
+                    pass
+            time.sleep(0.5)
+            for s in idle:
+                s.close()
+            idle.clear()
+
+        attackers = [loop(a) for a in (attack_garbage, attack_4gb_header, attack_half_frame, attack_slow_sender, attack_bomb,
+                                       attack_no_read, attack_markers, attack_markers, attack_idle)]
+        peak = [rss0]
+
+        def watch():
+            while not stop.is_set():
+                peak[0] = max(peak[0], rss_mb())
+                time.sleep(0.05)
+
+        watcher = threading.Thread(target=watch, daemon=True)
+        for t in attackers + [watcher]:
+            t.start()
+        time.sleep(2)  # the attack is under way
+
+        results, errors, latencies = {}, [], []
+
+        def good(k):
+            try:
+                for attempt in range(20):  # a refused connection (busy) is retried, like a real client would
+                    try:
+                        c = RemoteHands(srv.server, token=token, timeout=15, max_in_flight=2)
+                        break
+                    except RemoteError as exc:
+                        if "busy" not in str(exc) and "too many" not in str(exc):
+                            raise
+                        time.sleep(0.1)
+                with c:
+                    got = []
+                    for _ in range(5):
+                        t0 = time.monotonic()
+                        got.append(c.submit_encoded(PHOTO_BYTES).result(15))
+                        latencies.append(time.monotonic() - t0)
+                results[k] = got
+            except BaseException as exc:
+                errors.append(exc)
+
+        t0 = time.monotonic()
+        goods = [threading.Thread(target=good, args=(k,)) for k in range(8)]
+        for t in goods:
+            t.start()
+        for t in goods:
+            t.join(25)
+        elapsed = time.monotonic() - t0
+        stop.set()
+        for t in attackers + [watcher]:
+            t.join(10)
+        assert not errors, errors[0]
+        assert sorted(results) == list(range(8))
+        for got in results.values():
+            for hand in got:
+                assert hand is not None
+                assert np.abs(hand.image_landmarks - reference.image_landmarks).max() < 1e-6
+        assert elapsed < 20 and max(latencies) < 10, (elapsed, max(latencies))
+        growth = peak[0] - rss0
+        print(f"under attack: 8 clients x 5 frames in {elapsed:.2f} s, latency max {max(latencies):.2f} s, "
+              f"RSS growth {growth:.0f} MB, stats {srv.pose_server.stats}")
+        assert growth < 200, growth
