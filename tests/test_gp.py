@@ -296,3 +296,65 @@ def test_noise_floor_and_prior_stop_memorising():
     # lengthscale suits this nearly linear field: 0.0559 against 0.0506)
     assert rmse(reg, test) < rmse(free, test)
     assert rmse(reg, test) < 1.2 * rmse(krr, test)
+
+
+# --- interrupts and Lightning's files ------------------------------------------------------
+
+def test_an_interrupted_training_raises_keyboard_interrupt_and_leaves_no_checkpoint(tmp_path, monkeypatch):
+    import signal
+
+    from smashg_torch.dynamics import gp as gp_mod
+
+    real, calls = gp_mod._gp_loss, []
+
+    def loss(module, batch):  # Ctrl+C in the third step
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return real(module, batch)
+
+    monkeypatch.setattr(gp_mod, "_gp_loss", loss)
+    before = signal.getsignal(signal.SIGINT)
+    train = TrainData.from_trajectories(clips(rotation_step, 0), trainer={**TRAINER, "log_dir": str(tmp_path / "logs")})
+    with pytest.raises(KeyboardInterrupt):
+        GPDynamics(method="exact", epochs=10).fit(train)
+    assert signal.getsignal(signal.SIGINT) is before  # Lightning's SIG_IGN is undone
+    assert not list(tmp_path.rglob("*.ckpt"))
+
+
+def test_repeated_trainings_leave_no_lightning_checkpoints(tmp_path):
+    train = TrainData.from_trajectories(clips(rotation_step, 0), trainer={**TRAINER, "log_dir": str(tmp_path / "logs")})
+    a = GPDynamics(method="exact", epochs=3).fit(train)
+    b = GPDynamics(method="exact", epochs=3).fit(train)
+    assert not list(tmp_path.rglob("*.ckpt")) and not (tmp_path / "logs" / "lightning").exists()
+    Z = np.random.default_rng(0).normal(size=(4, D))
+    np.testing.assert_allclose(a.f(Z), b.f(Z), atol=1e-10)  # the best weights were still read back
+
+
+def test_train_command_interrupted_is_error_interrupted_and_status_130(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from smashg_torch.data import Clip, Dataset, save_dataset
+
+    rng = np.random.default_rng(0)
+    ds = [Clip(f"a{i}", "a", np.ones(12, bool), states=np.cumsum(0.3 * rng.normal(size=(12, 3)), axis=0), handedness="unknown")
+          for i in range(3)]
+    save_dataset(Dataset(ds, ["a"]), tmp_path / "d")
+    # run the command as `python -m smashg_torch.train`, with Ctrl+C arriving during the GP's training
+    script = (
+        "import runpy, sys\n"
+        "from smashg_torch.dynamics import gp\n"
+        "def loss(module, batch): raise KeyboardInterrupt\n"
+        "gp._gp_loss = loss\n"
+        "sys.argv = ['smashg_torch.train'] + sys.argv[1:]\n"
+        "runpy.run_module('smashg_torch.train', run_name='__main__')\n"
+    )
+    root = Path(__file__).resolve().parents[1]
+    r = subprocess.run([sys.executable, "-c", script, "gesture=a", "model=gp", f"data.path={tmp_path / 'd'}", "data.generate=false",
+                        "data.holdout=0", f"checkpoint_dir={tmp_path / 'ck'}", "trainer.progress=false", f"hydra.run.dir={tmp_path / 'h'}"],
+                       cwd=tmp_path, capture_output=True, text=True, timeout=300, env={**__import__("os").environ, "PYTHONPATH": str(root)})
+    assert r.returncode == 130, r.stderr
+    assert r.stderr.strip().splitlines()[-1] == "error: interrupted"
+    assert not (tmp_path / "ck" / "a" / "gp" / "model.json").exists() and not list(tmp_path.rglob("*.ckpt"))

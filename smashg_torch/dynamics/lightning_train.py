@@ -5,7 +5,10 @@ A model supplies a torch module and a loss ``loss_fn(module, batch) -> scalar``;
 ``y[t : t + k + 1]`` (for multiple shooting), or the whole training set as one batch (for
 exact marginal likelihoods); :func:`train_module` runs a Lightning ``Trainer`` with early
 stopping, a CSV logger, a progress bar and seeds, and returns the module with the weights
-of its best validation epoch.
+of its best validation epoch. An interrupt (Ctrl+C) during training is raised again as
+``KeyboardInterrupt`` (Lightning itself would exit with status 1), so commands report
+``error: interrupted`` with status 130. Lightning's checkpoint of the best epoch is removed
+once its weights are read back, so none piles up across runs.
 
 Trainer settings (``TrainData.trainer``, from ``configs/trainer/``): ``max_epochs``, ``lr``,
 ``weight_decay``, ``patience``, ``batch_size``, ``accelerator`` (cpu | gpu | auto),
@@ -15,6 +18,8 @@ from __future__ import annotations
 
 import logging
 import os
+import shutil
+import signal
 import tempfile
 import warnings
 from pathlib import Path
@@ -150,6 +155,7 @@ def train_module(module: torch.nn.Module, loss_fn, data: TrajectoryDataModule, t
     L.seed_everything(cfg["seed"], workers=True, verbose=False)
     lit = _lit_module(module, loss_fn, cfg["lr"], cfg["weight_decay"])
     monitor = "val_loss" if data.val_set is not None else "train_loss"
+    own_log_dir = not cfg["log_dir"]  # a temporary folder of ours: removed when done
     log_dir = Path(cfg["log_dir"]) if cfg["log_dir"] else Path(tempfile.mkdtemp(prefix="smashg-train-"))
     ckpt = ModelCheckpoint(dirpath=log_dir / "lightning", filename=f"{name}-best", monitor=monitor, mode="min", save_top_k=1)
     callbacks = [EarlyStopping(monitor=monitor, patience=cfg["patience"], mode="min"), ckpt]
@@ -166,8 +172,41 @@ def train_module(module: torch.nn.Module, loss_fn, data: TrajectoryDataModule, t
             logger=CSVLogger(str(log_dir), name=name), callbacks=callbacks, enable_progress_bar=bool(cfg["progress"]),
             enable_model_summary=False, deterministic=True, num_sanity_val_steps=0,
         )
-        pl_trainer.fit(lit, datamodule=data)
-    if ckpt.best_model_path and os.path.exists(ckpt.best_model_path):
-        state = torch.load(ckpt.best_model_path, map_location="cpu", weights_only=True)["state_dict"]
-        module.load_state_dict({k.removeprefix("module."): v for k, v in state.items()})
+        # Lightning catches Ctrl+C, ignores SIGINT from then on and calls sys.exit(1): give the
+        # caller its KeyboardInterrupt back (and the SIGINT handler it had)
+        sigint = signal.getsignal(signal.SIGINT)
+        try:
+            try:
+                pl_trainer.fit(lit, datamodule=data)
+            except SystemExit:
+                if pl_trainer.interrupted:
+                    raise KeyboardInterrupt from None
+                raise
+            if pl_trainer.interrupted:  # a Lightning that returns after an interrupt instead
+                raise KeyboardInterrupt
+            best = ckpt.best_model_path
+            if best and os.path.exists(best):
+                state = torch.load(best, map_location="cpu", weights_only=True)["state_dict"]
+                module.load_state_dict({k.removeprefix("module."): v for k, v in state.items()})
+        finally:
+            if sigint is not None and signal.getsignal(signal.SIGINT) is not sigint:
+                try:
+                    signal.signal(signal.SIGINT, sigint)
+                except ValueError:  # not the main thread: Lightning could not have changed it either
+                    pass
+            _remove_checkpoints(ckpt, log_dir / "lightning")
+            if own_log_dir:
+                shutil.rmtree(log_dir, ignore_errors=True)
     return module.cpu()
+
+
+def _remove_checkpoints(ckpt, folder: Path) -> None:
+    """Remove the files Lightning's ModelCheckpoint wrote (and its folder, if left empty)."""
+    paths = {ckpt.best_model_path, ckpt.last_model_path, *getattr(ckpt, "best_k_models", {})}
+    for path in paths:
+        if path and os.path.isfile(path):
+            os.remove(path)
+    try:
+        folder.rmdir()
+    except OSError:  # not there, or holds something else
+        pass
