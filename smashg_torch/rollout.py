@@ -289,6 +289,7 @@ def staged_output(out: Path, marker: str):
     except OSError as exc:
         raise SmashgError(f"cannot write {out}: {exc}") from None
     old = None
+    done = False
     try:
         try:
             yield tmp
@@ -299,7 +300,10 @@ def staged_output(out: Path, marker: str):
             old = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.old-"))
             os.replace(out, old / "x")
         os.replace(tmp, out)
+        done = True
     finally:
+        if not done and old is not None and (old / "x").exists() and not out.exists():
+            os.replace(old / "x", out)  # stopped between the two renames: the earlier output goes back
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
         if old is not None:

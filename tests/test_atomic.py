@@ -136,3 +136,23 @@ def test_gestures_of_two_runs_are_refused_together(trained, tmp_path, capsys):
     code, _, err = run_main(rollout_cmd.main, ["--gesture", "ok", "--n", "1", "--steps", "2", "--no-plot",
                                                "--checkpoints", ckpt, "--data", data, "--out", tmp_path / "r1"], capsys)
     assert code == 0, err
+
+
+def test_rollout_output_interrupted_between_the_renames_keeps_the_earlier_output(tmp_path, monkeypatch):
+    out = tmp_path / "r"
+    out.mkdir()
+    (out / "rollout.json").write_text("{}")
+    real, fired = os.replace, []
+
+    def replace(src, dst):
+        if not fired and str(dst) == str(out):
+            fired.append(1)
+            raise KeyboardInterrupt  # the earlier output is aside, the new one not yet in
+        return real(src, dst)
+
+    monkeypatch.setattr(os, "replace", replace)
+    with pytest.raises(KeyboardInterrupt):
+        with rollout_cmd.staged_output(out, "rollout.json") as tmp:
+            (tmp / "rollout.json").write_text('{"new": 1}')
+    monkeypatch.undo()
+    assert fired and (out / "rollout.json").read_text() == "{}" and siblings(tmp_path) == ["r"]
