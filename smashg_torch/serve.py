@@ -64,6 +64,8 @@ log = logging.getLogger("smashg_torch.serve")
 DEFAULT_MAX_PIXELS = 4096 * 4096
 #: the smallest image side accepted (the estimator needs a few pixels)
 MIN_SIDE = 8
+#: the largest AUTH or HEALTH payload (a token)
+MAX_CONTROL_BYTES = 4096
 TOKEN_ENV = "SMASHG_POSE_TOKEN"
 
 
@@ -168,7 +170,8 @@ class PoseServer:
         self.max_in_flight, self.max_clients = max_in_flight, max_clients
         self.max_per_ip, self.hello_timeout, self.write_timeout = max_per_ip, hello_timeout, write_timeout
         self.evict_after, self.max_queued_bytes = evict_after, max_queued_bytes
-        #: one connection may hold at most this many queued payload bytes (a quarter of the budget)
+        #: one connection may hold at most this many queued payload bytes (a quarter of the budget; one
+        #: message of up to max_bytes is always allowed while the budget has room)
         self.max_queued_per_connection = max(max_bytes, max_queued_bytes // 4)
         self._queued_bytes = 0
         self.address: tuple[str, int] | None = None
@@ -289,7 +292,7 @@ class PoseServer:
         return min(idle, key=lambda c: c.last_active) if idle else None
 
     def _reserve(self, conn: _Connection, n: int) -> bool:
-        if self._queued_bytes + n > self.max_queued_bytes or conn.queued_bytes + n > self.max_queued_per_connection:
+        if self._queued_bytes + n > self.max_queued_bytes or (conn.queued_bytes and conn.queued_bytes + n > self.max_queued_per_connection):
             return False
         self._queued_bytes += n
         conn.queued_bytes += n
@@ -377,6 +380,10 @@ class PoseServer:
                         await self._protocol_error(conn, request_id, "too_large",
                                                    f"message of {length} bytes exceeds the limit of {self.max_bytes}")
                         return
+                    if msg_type in (AUTH, HEALTH) and length > MAX_CONTROL_BYTES:
+                        await self._protocol_error(conn, request_id, "too_large",
+                                                   f"an AUTH or HEALTH message of {length} bytes (limit {MAX_CONTROL_BYTES})")
+                        return
                     if not conn.authenticated and msg_type not in (AUTH, HEALTH):
                         await asyncio.wait_for(self._discard(reader, length), deadline - time.monotonic())
                         await self._protocol_error(conn, request_id, "unauthorized", "this server needs a token: send AUTH first")
@@ -388,6 +395,9 @@ class PoseServer:
                             await conn.error(request_id, "busy", "the server's queue is full; retry later")
                             continue
                         reserved = length
+                    elif msg_type not in (AUTH, HEALTH, ESTIMATE) and length:
+                        await asyncio.wait_for(self._discard(reader, length), deadline - time.monotonic())
+                        length = 0
                     payload = (await asyncio.wait_for(reader.readexactly(length), deadline - time.monotonic())
                                if length else b"")
                 except asyncio.TimeoutError:

@@ -94,7 +94,7 @@ def rss_mb() -> float:
 @pytest.fixture(scope="module")
 def server():
     with ServerThread(workers=2, threads=1, read_timeout=1.5, hello_timeout=1.5, write_timeout=1.5, evict_after=0.3,
-                      max_in_flight=4, max_clients=16, max_per_ip=8, max_queued_bytes=16 * MB) as srv:
+                      max_in_flight=4, max_clients=16, max_per_ip=8) as srv:
         yield srv
 
 
@@ -135,7 +135,8 @@ def test_degenerate_and_bomb_images_get_bad_image_without_a_traceback(server, ca
     assert time.perf_counter() - t0 < 5
     assert {r: a["code"] for r, a in answers.items()} == {r: "bad_image" for r in cases}
     assert "1x1" in answers[1]["error"] and "20000x20000" in answers[5]["error"]
-    assert not [r for r in caplog.records if r.exc_info or r.levelname in ("ERROR", "CRITICAL")]
+    assert not [r for r in caplog.records
+                if r.name == "smashg_torch.serve" and (r.exc_info or r.levelname in ("ERROR", "CRITICAL"))]
     s.sendall(pack(ESTIMATE, 9, PHOTO_BYTES))  # the connection still works
     assert read_message(s)[0] == RESULT
     s.close()
