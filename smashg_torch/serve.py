@@ -19,17 +19,32 @@ Behaviour:
 - one asyncio event loop reads and writes all connections; images are decoded and the
   estimator runs in a pool of ``--workers`` threads, each with its own onnxruntime sessions
   (onnxruntime and OpenCV release the GIL), so the loop stays responsive;
-- several clients at once (at most ``--max-clients``; more get ``busy``); each may pipeline up
-  to ``--max-in-flight`` requests, answered as they finish (match by id); TRACK frames of one
-  connection are processed in the order sent, with that connection's tracked hand;
+- several clients at once (at most ``--max-clients``, at most ``--max-per-ip`` from one address);
+  each may pipeline up to ``--max-in-flight`` requests, answered as they finish (match by id);
+  TRACK frames of one connection are processed in the order sent, with that connection's tracked
+  hand;
+- when the server (or an address) is full, a newcomer replaces a connection that has not sent a
+  valid request (with a token: not authenticated) for ``--evict-after`` seconds, oldest first,
+  else one that has been idle (nothing being read or processed) that long; only when there is
+  none is the newcomer refused with ``busy``. So idle or unauthenticated sockets cannot lock good
+  clients out; HEALTH keeps nobody's slot;
 - limits: a message larger than ``--max-bytes`` is refused (``too_large``) before its payload
-  is read; an image's pixel count is read from its header and refused above ``--max-pixels``
-  before it is decoded; a message must arrive completely within ``--read-timeout`` seconds
-  of its first byte; a connection silent for ``--idle-timeout`` seconds is closed;
+  is read (AUTH and HEALTH: 4096 bytes); image payloads queued or being read count against one
+  budget of ``--max-queued-bytes`` for all connections (a quarter of it per connection, one
+  message always), an ESTIMATE beyond it is read, dropped and answered ``busy`` (the connection
+  stays); an image's size is read from its header (a bounded walk: at most 1024 JPEG segments)
+  and refused (``bad_image``) below 8 pixels a side or above ``--max-pixels`` before it is
+  decoded;
+- deadlines: a new connection must complete its first request (with a token: its AUTH) within
+  ``--hello-timeout`` seconds of connecting; a whole message, header and payload, must arrive
+  within ``--read-timeout`` seconds of its first byte; a client that leaves its answers unread
+  for ``--write-timeout`` seconds is dropped; a connection silent for ``--idle-timeout`` seconds
+  is closed;
 - a bad client (garbage, a wrong magic or version, an oversize length, a wrong token) gets an
   ERROR and is disconnected; one that sends half a message or disconnects mid-message is
-  dropped (its queued work is cancelled); an undecodable image gets an ERROR for that request
-  only; every other connection is served as before;
+  dropped; the queued work of a connection that goes away is cancelled (work already running
+  on a worker finishes); an undecodable image gets an ERROR for that request only; every other
+  connection is served as before;
 - ``--token`` (or the environment variable ``SMASHG_POSE_TOKEN``): clients must send it in an
   AUTH message first (compared in constant time); HEALTH is answered without it. The token is
   not encryption: across untrusted networks, tunnel the port (ssh -L, a VPN or a TLS proxy).

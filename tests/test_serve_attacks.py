@@ -17,7 +17,8 @@ import pytest
 
 from smashg_torch.pose.remote import (AUTH, ERROR, ESTIMATE, FLAG_CLOSE, HEADER, HEALTH, HEALTH_REPLY, MAGIC, RESULT,
                                       RemoteError, RemoteHands, image_dimensions, pack)
-from smashg_torch.serve import ServerThread
+from smashg_torch.errors import ConfigError
+from smashg_torch.serve import PoseServer, ServerThread
 
 ROOT = Path(__file__).resolve().parents[1]
 PHOTO_BYTES = (ROOT / "tests" / "fixtures" / "handSrc.jpg").read_bytes()
@@ -201,6 +202,19 @@ def test_one_deadline_for_header_and_payload(server):
     assert answer[0] == ERROR and answer[3]["code"] == "timeout"
     assert time.monotonic() - t0 < 2.5  # 1.5 s for the whole frame, not 1.5 s for each part
     s.close()
+
+
+def test_a_client_idle_before_its_first_frame_is_kept(server):
+    with RemoteHands(server.server, timeout=30) as c:  # it sends HEALTH on connecting
+        time.sleep(2.0)  # longer than the hello timeout
+        assert c.submit_encoded(PHOTO_BYTES).result(30) is not None
+
+
+def test_new_limits_are_checked():
+    for kwargs in ({"hello_timeout": 0}, {"write_timeout": -1}, {"evict_after": 0}, {"max_per_ip": 0},
+                   {"max_queued_bytes": 1024, "max_bytes": 2048}):
+        with pytest.raises(ConfigError):
+            PoseServer(**kwargs)
 
 
 # --- (c) connection caps ----------------------------------------------------------------------------

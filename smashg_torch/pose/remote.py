@@ -41,8 +41,12 @@ Server -> client, payloads UTF-8 JSON:
 - ``255 ERROR``: ``{"error": message, "code": code}``; flag ``1 CLOSE`` means the server closes the
   connection after it. Codes: ``bad_image`` (undecodable, not JPEG/PNG, or too many pixels) and
   ``bad_request`` (unknown type) keep the connection; ``bad_magic``, ``bad_version``,
-  ``too_large``, ``unauthorized``, ``timeout`` (a message not completed within the read timeout)
-  and ``busy`` (too many clients) close it. ``internal`` is a server fault.
+  ``too_large``, ``unauthorized``, ``timeout`` (a message not completed within the read timeout,
+  or no first request / AUTH soon enough after connecting) and ``busy`` (too many clients) close
+  it. ``busy`` without the CLOSE flag answers one ESTIMATE refused because the server's queue of
+  image bytes is full (retry later). ``internal`` is a server fault. A connection may also be
+  closed without an ERROR: evicted for a newcomer while unauthenticated or idle, or because it
+  left its answers unread for the server's write timeout.
 
 Responses may come in any order (match them by id); the server reads at most
 ``--max-in-flight`` requests of one connection ahead of its answers. Nothing is pickled: the
@@ -263,12 +267,16 @@ class RemoteHands:
         self._sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self._reader = threading.Thread(target=self._read_loop, name=f"RemoteHands-{host}:{port}", daemon=True)
         self._reader.start()
-        if token is not None:
-            try:
+        # the first request right away: the server drops a connection that sends none within its
+        # hello timeout, and a refusal (busy) is raised here rather than by the first frame
+        try:
+            if token is not None:
                 self._wait(self._request(AUTH, token.encode("utf-8")))
-            except BaseException:
-                self.close()
-                raise
+            else:
+                self._wait(self._request(HEALTH))
+        except BaseException:
+            self.close()
+            raise
 
     # --- requests ---------------------------------------------------------------------------
     def _request(self, msg_type: int, payload: bytes = b"", flags: int = 0) -> Future:
