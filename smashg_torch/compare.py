@@ -50,8 +50,8 @@ from . import __version__
 from .cli import user_errors
 from .dynamics import SOLVERS, VectorField
 from .errors import ConfigError, SmashgError
-from .rollout import (Parser, add_common_args, check_model_name, check_out, check_positive, check_solver, check_starts,
-                      command_line, load_setup, max_abs, staged_output, start_states, write_json)
+from .rollout import (MAX_DURATION, MAX_N, MAX_SEED, MAX_STEPS, MAX_VALUES, MIN_TOL, Parser, add_common_args, check_model_name,
+                      check_out, check_positive, check_solver, check_starts, check_tolerance, check_values, command_line, load_setup, max_abs, staged_output, start_states, write_json)
 
 DEFAULT_DELTAS = (0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 2.5, 3.0)
 DEFAULT_SOLVERS = ("euler", "midpoint", "rk4")
@@ -295,7 +295,10 @@ def parse_list(text: str, what: str, conv):
 
 
 def parse_args(argv=None):
-    p = Parser(prog="python -m smashg_torch.compare", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = Parser(prog="python -m smashg_torch.compare", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
+               epilog=(f"Limits (checked before any work): horizon <= {MAX_DURATION:g}, horizon / delta <= {MAX_STEPS} steps "
+                       f"per run (raise with --max-steps), n <= {MAX_N}, seed in 0 .. {MAX_SEED}, ref-rtol and ref-atol >= "
+                       f"{MIN_TOL:g}, every run's n x (steps + 1) x D together <= {MAX_VALUES:g} numbers."))
     add_common_args(p)
     p.add_argument("--deltas", default=",".join(f"{d:g}" for d in DEFAULT_DELTAS),
                    help="comma-separated step sizes; each must divide the horizon (default: %(default)s)")
@@ -320,17 +323,31 @@ def run(args, argv=None) -> Comparison:
         check_solver(s)
     deltas = sorted(set(parse_list(args.deltas, "deltas", float)))
     check_positive("horizon", args.horizon)
+    if args.horizon > MAX_DURATION:
+        raise ConfigError(f"horizon must be <= {MAX_DURATION:g}, got {args.horizon:g}")
+    max_steps = getattr(args, "max_steps", MAX_STEPS)
+    if max_steps < 1:
+        raise ConfigError(f"max-steps must be >= 1, got {max_steps}")
     for d in deltas:
+        check_positive("delta", d)
+        if args.horizon / d > max_steps:
+            raise ConfigError(f"delta {d:g} gives {args.horizon / d:.3g} steps over the horizon {args.horizon:g}, more than "
+                              f"{max_steps} (raise the limit with --max-steps)")
         steps_for(d, args.horizon)
-    check_starts(args.n, args.sigma)
-    for name in ("ref_rtol", "ref_atol", "bound_factor", "terminal_tol"):
+    check_starts(args.n, args.sigma, args.seed)
+    for name in ("ref_rtol", "ref_atol"):
+        check_tolerance(name.replace("_", "-"), getattr(args, name))
+    for name in ("bound_factor", "terminal_tol"):
         check_positive(name.replace("_", "-"), getattr(args, name))
+    frames = len(solvers) * sum(steps_for(d, args.horizon) + 1 for d in deltas)
+    check_values(args.n, frames, 1)
     if not 0 <= args.plot_start < args.n:
         raise ConfigError(f"plot-start must be in 0 .. {args.n - 1}, got {args.plot_start}")
     if args.out:
         check_out(Path(args.out), "compare.json")
 
     setup = load_setup(args.gesture, args.model, args.checkpoints, args.data)
+    check_values(args.n, frames, setup.model.dim)
     out = Path(args.out) if args.out else Path("runs") / "compare" / f"{setup.gesture}_{args.model}"
     check_out(out, "compare.json")
     z0 = start_states(setup, args.n, args.sigma, args.seed)

@@ -52,6 +52,9 @@ DEFAULT_OPSET = 17
 SIDECAR_FORMAT = "smashg-onnx"
 #: input and output names of each kind of graph
 NAMES = {"field": ("z", "dz"), "rollout": ("z0", "trajectory")}
+#: limits of the command, checked before any work: every step is unrolled into the graph
+MAX_ROLLOUT_STEPS = 1000
+MAX_DELTA = 1000.0
 
 
 # --- the solver steps, shared by the numpy runner and the unrolled graph ----------------------
@@ -354,8 +357,12 @@ def export_checkpoint(folder, out=None, float32: bool = False, opset: int = DEFA
         out = Path(out) if out else Path(folder) / f"rollout_{solver}_{rollout_steps}{suffix}.onnx"
         roll = {"steps": int(rollout_steps), "delta": float(delta), "solver": solver}
     # the graph is staged under a temporary name and renamed in only once it passed the check
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, staged = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp")
+    check_out_file(out)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        fd, staged = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp")
+    except OSError as exc:
+        raise SmashgError(f"cannot write {out}: {exc}") from None
     os.close(fd)
     staged = Path(staged)
     try:
@@ -394,7 +401,9 @@ def _check_export(path, name, model, field, dtype, roll) -> float:
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(prog="python -m smashg_torch.export", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+                                formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog=f"Limits (checked before any work): --rollout-steps <= {MAX_ROLLOUT_STEPS}, "
+                                       f"0 < --delta <= {MAX_DELTA:g}; --out must be a file name in a writable folder.")
     p.add_argument("--gesture", required=True, help="the gesture the model was trained on (e.g. ok, thumbs-up, all)")
     p.add_argument("--model", default="krr", help="model name (default: krr)")
     p.add_argument("--checkpoints", default="checkpoints", help="checkpoint folder of train (default: checkpoints)")
@@ -402,10 +411,43 @@ def parse_args(argv=None):
     p.add_argument("--float32", action="store_true", help="export in float32 (default: float64)")
     p.add_argument("--opset", type=int, default=DEFAULT_OPSET, help=f"ONNX opset (default: {DEFAULT_OPSET})")
     p.add_argument("--rollout-steps", type=int, default=None,
-                   help="export a whole rollout of this many fixed steps instead of the field")
+                   help=f"export a whole rollout of this many fixed steps (at most {MAX_ROLLOUT_STEPS}) instead of the field")
     p.add_argument("--delta", type=float, default=1.0, help="step length of --rollout-steps (default: 1, the study's map)")
     p.add_argument("--solver", default="euler", choices=FIXED_SOLVERS, help="solver of --rollout-steps (default: euler)")
     return p.parse_args(argv)
+
+
+def check_command_args(args) -> None:
+    """Refuse out-of-range values and an unwritable --out before any work."""
+    try:
+        ok = bool(np.isfinite(args.delta) and args.delta > 0)
+    except TypeError:
+        ok = False
+    if not ok:
+        raise SmashgError(f"delta must be positive, got {args.delta:g}")
+    if args.delta > MAX_DELTA:
+        raise SmashgError(f"delta must be <= {MAX_DELTA:g}, got {args.delta:g}")
+    if args.rollout_steps is not None:
+        if args.rollout_steps < 1:
+            raise SmashgError(f"steps must be an integer >= 1, got {args.rollout_steps}")
+        if args.rollout_steps > MAX_ROLLOUT_STEPS:
+            raise SmashgError(f"rollout-steps must be <= {MAX_ROLLOUT_STEPS}, got {args.rollout_steps} (every step is "
+                              "unrolled into the graph; for longer rollouts export the field and integrate it with onnx_rollout)")
+    if args.out:
+        check_out_file(Path(args.out))
+
+
+def check_out_file(out: Path) -> None:
+    """``out`` must name a file (not a folder) whose first existing parent is a writable folder."""
+    if out.is_dir():
+        raise SmashgError(f"{out}: is a folder; give the name of the ONNX file to write")
+    parent = out.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise SmashgError(f"cannot write {out}: {parent} is not a folder")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise SmashgError(f"cannot write {out}: {parent} is not writable")
 
 
 @user_errors
@@ -414,6 +456,7 @@ def main(argv=None) -> None:
     from .labels import matching_labels
 
     args = parse_args(argv)
+    check_command_args(args)
     # the label as the checkpoint folder spells it (as in the dataset): exact, else an unambiguous friendly spelling
     root = Path(args.checkpoints)
     trained = sorted(p.name for p in root.iterdir() if (p / args.model / "model.json").is_file()) if root.is_dir() else []

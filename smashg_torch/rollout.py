@@ -76,6 +76,17 @@ DEFAULT_DATA = "data/builtin"
 DEFAULT_CHECKPOINTS = "checkpoints"
 #: trajectories are drawn while every |z| is within this times the largest |z| of the training frames
 PLOT_BOUND_FACTOR = 3.0
+#: limits checked before any work, so that a typo cannot hang the command or fill the memory
+MAX_STEPS = 100_000        # default of --max-steps
+MAX_N = 100_000            # trajectories / starts
+MAX_DELTA = 1000.0         # time between frames, in frames of the training data
+MAX_DURATION = 1e6         # delta x steps (compare: the horizon)
+MAX_VALUES = 100_000_000   # n x (steps + 1) x D numbers of output (800 MB of float64)
+MIN_TOL = 1e-12            # smallest rtol / atol of dopri5
+MAX_SEED = 2**32 - 1
+LIMITS_HELP = (f"Limits (checked before any work): steps <= {MAX_STEPS} (raise with --max-steps), n <= {MAX_N}, "
+               f"seed in 0 .. {MAX_SEED}, delta <= {MAX_DELTA:g}, delta x steps <= {MAX_DURATION:g}, "
+               f"rtol and atol >= {MIN_TOL:g}, n x (steps + 1) x D <= {MAX_VALUES:g} numbers of output.")
 
 
 class Parser(argparse.ArgumentParser):
@@ -101,10 +112,13 @@ def add_common_args(p: argparse.ArgumentParser, gesture_help: str = GESTURE_HELP
     p.add_argument("--data", default=DEFAULT_DATA,
                    help=f"dataset folder the starts come from; the built-in data is made there if it is {DEFAULT_DATA} and absent (default: {DEFAULT_DATA})")
     p.add_argument("--out", default=None, help="output folder (default: see above)")
+    p.add_argument("--max-steps", type=int, default=MAX_STEPS,
+                   help=f"refuse more steps than this per trajectory (default: {MAX_STEPS})")
 
 
 def parse_args(argv=None):
-    p = Parser(prog="python -m smashg_torch.rollout", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = Parser(prog="python -m smashg_torch.rollout", description=__doc__, epilog=LIMITS_HELP,
+               formatter_class=argparse.RawDescriptionHelpFormatter)
     add_common_args(p, "a gesture label of the dataset (e.g. ok, thumbs_up, Angle; thumbs-up or OK where unambiguous), "
                        "a comma-separated list of them, or 'all': every label, plus the pooled model if one was trained; "
                        "several gestures go to OUT/<label>/ each")
@@ -150,11 +164,37 @@ def check_positive(name: str, value: float) -> None:
         raise ConfigError(f"{name} must be positive, got {value:g}")
 
 
-def check_starts(n: int, sigma: float) -> None:
+def check_starts(n: int, sigma: float, seed: int = 0) -> None:
     if n < 1:
         raise ConfigError(f"n must be >= 1, got {n}")
+    if n > MAX_N:
+        raise ConfigError(f"n must be <= {MAX_N}, got {n}")
+    if not 0 <= seed <= MAX_SEED:
+        raise ConfigError(f"seed must be an integer in 0 .. {MAX_SEED}, got {seed}")
     if not (np.isfinite(sigma) and sigma >= 0):
         raise ConfigError(f"sigma must be >= 0, got {sigma:g}")
+
+
+def check_tolerance(name: str, value: float) -> None:
+    check_positive(name, value)
+    if value < MIN_TOL:
+        raise ConfigError(f"{name} must be >= {MIN_TOL:g}, got {value:g}")
+
+
+def check_steps(steps: int, max_steps: int) -> None:
+    if max_steps < 1:
+        raise ConfigError(f"max-steps must be >= 1, got {max_steps}")
+    if steps < 1:
+        raise ConfigError(f"steps must be >= 1, got {steps}")
+    if steps > max_steps:
+        raise ConfigError(f"steps must be <= {max_steps} (raise the limit with --max-steps), got {steps}")
+
+
+def check_values(n: int, frames: int, dim: int) -> None:
+    """The output ``n x frames x dim`` must fit in memory (:data:`MAX_VALUES` numbers)."""
+    if n * frames * dim > MAX_VALUES:
+        raise ConfigError(f"n x (steps + 1) x D = {n} x {frames} x {dim} = {n * frames * dim:.3g} numbers, more than "
+                          f"{MAX_VALUES:g}; use fewer --n or --steps")
 
 
 def train_command(gesture: str, model: str, checkpoints: str, data: str) -> str:
@@ -430,11 +470,17 @@ def run(args, argv=None) -> Path:
     check_model_name(args.model)
     check_solver(args.solver)
     check_positive("delta", args.delta)
-    if args.steps < 1:
-        raise ConfigError(f"steps must be >= 1, got {args.steps}")
-    check_starts(5 if args.n is None else args.n, args.sigma)
-    check_positive("rtol", args.rtol)
-    check_positive("atol", args.atol)
+    if args.delta > MAX_DELTA:
+        raise ConfigError(f"delta must be <= {MAX_DELTA:g}, got {args.delta:g}")
+    check_steps(args.steps, getattr(args, "max_steps", MAX_STEPS))
+    if args.delta * args.steps > MAX_DURATION:
+        raise ConfigError(f"delta x steps must be <= {MAX_DURATION:g} frames of the training data, got "
+                          f"{args.delta:g} x {args.steps} = {args.delta * args.steps:g}")
+    check_starts(5 if args.n is None else args.n, args.sigma, args.seed)
+    check_tolerance("rtol", args.rtol)
+    check_tolerance("atol", args.atol)
+    if args.n is not None:
+        check_values(args.n, args.steps + 1, 1)
     clips_arg, starts_arg = getattr(args, "clips", None), getattr(args, "starts", None)
     if clips_arg is not None and starts_arg is not None:
         raise ConfigError("give --clips or --starts, not both")
@@ -451,6 +497,9 @@ def run(args, argv=None) -> Path:
     setups = [load_setup(g, args.model, args.checkpoints, args.data, dataset=dataset) for g in gestures]
     # gestures of two training runs (e.g. an interrupted `train gesture=all`) may not share a standardiser
     check_same_run({str(st.model_dir): st.model for st in setups})
+    if args.n is not None:
+        for st in setups:
+            check_values(args.n, args.steps + 1, st.model.dim)
     runs = []  # (sub-folder, dataset of trajectories, config, plot arguments or None), all computed before writing
     for g, setup in zip(gestures, setups):
         runs.append(_roll(setup, args, argv, given, out / g if several else out))
@@ -504,6 +553,8 @@ def _roll(setup: Setup, args, argv, given: list[Clip] | None, out: Path) -> tupl
     else:
         starts, source = setup.starts, setup.start_source
     n = len(starts) if args.n is None and source in ("clips", "starts_file") else (5 if args.n is None else args.n)
+    check_starts(n, args.sigma, args.seed)  # a --starts file gives one trajectory per start
+    check_values(n, args.steps + 1, model.dim)
     t0 = time.perf_counter()
     syn = synthesize(model, starts, n=n, sigma=args.sigma, steps=args.steps, delta=args.delta, seed=args.seed,
                      solver=args.solver, rtol=args.rtol, atol=args.atol, noise=getattr(args, "noise", "free"),
