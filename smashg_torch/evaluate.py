@@ -46,6 +46,8 @@ from .fileio import atomic_write
 # is reported at once
 
 RECOGNITION = ("auto", "one_step", "likelihood")
+#: the longest multi-step horizon (a clip shorter than k + 1 frames has no k-step error)
+MAX_K = 1000
 #: the per-clip scalar metrics, in table order (``one_step_clean`` and ``noise_floor`` only
 #: for synthetic hand clips that carry their noise-free truth)
 METRICS = ("one_step", "one_step_static", "k_step", "rollout", "dtw", "final", "one_step_rmse_std",
@@ -82,8 +84,8 @@ def assign_folds(dataset: Dataset, folds: int | None = None) -> tuple[list[int],
 
 def _check_options(model_name: str, params: dict | None, k, recognition: str) -> tuple[type, str]:
     """Validate everything that can be checked before fitting; returns (class, method)."""
-    if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1:
-        raise ConfigError(f"k (the multi-step horizon) must be an integer >= 1, got {k!r}")
+    if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not 1 <= k <= MAX_K:
+        raise ConfigError(f"k (the multi-step horizon) must be an integer >= 1 and <= {MAX_K}, got {k!r}")
     if recognition not in RECOGNITION:
         raise ConfigError(f"unknown recognition {recognition!r}; choose one of {', '.join(RECOGNITION)}")
     from .dynamics import model_class
@@ -391,6 +393,14 @@ def write_report(result: dict, out: str | Path, config_yaml: str | None = None) 
 
 def run(cfg: DictConfig, echo: bool = True) -> dict:
     """Evaluate as ``cfg`` says, write the report to ``cfg.out``; returns the metrics."""
+    from .dynamics.lightning_train import trainer_settings
+    from .train import check_output_folder
+
+    # cheap checks before the data is opened or anything fitted: the output folder, k, the trainer
+    check_output_folder(cfg.out, "out")
+    params = OmegaConf.to_container(cfg.model.params, resolve=True) if cfg.model.get("params") is not None else {}
+    _check_options(cfg.model.name, params, cfg.k, cfg.recognition)
+    trainer_settings(OmegaConf.to_container(cfg.trainer, resolve=True))
     dataset = open_dataset(cfg.data.path, cfg.data.generate, cfg.data.n_clips, cfg.data.seed)
     assign_folds(dataset, cfg.folds)  # cheap checks first: a bad folds value or too few clips
     from .features import FeatureSpec

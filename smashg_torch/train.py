@@ -11,6 +11,7 @@ prints the held-out one-step error of each model.
 """
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -19,9 +20,9 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from .cli import fail, user_errors
-from .config import precheck
+from .config import compose, precheck
 from .data.builtin import open_dataset
-from .errors import ConfigError
+from .errors import ConfigError, SmashgError
 from .evaluation import clip_metrics
 from .features import FeatureSpec
 from .fileio import atomic_write
@@ -36,8 +37,49 @@ def _standardizer(cfg: DictConfig) -> dict | None:
     return OmegaConf.to_container(st, resolve=True) if st is not None else None
 
 
+def check_output_folder(path, what: str) -> Path:
+    """Refuse an output folder that is an existing file, lies under a file, or whose nearest
+    existing parent cannot be written to, before anything is read, trained or written."""
+    if path is None or str(path).strip() == "":
+        raise ConfigError(f"{what} must be a folder path, got {path!r}")
+    path = Path(str(path))
+    if path.exists() and not path.is_dir():
+        raise ConfigError(f"{what}={path}: is an existing file, not a folder")
+    parent = path if path.exists() else path.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if parent.exists() and not parent.is_dir():
+        raise ConfigError(f"{what}={path}: cannot be made, {parent} is a file")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ConfigError(f"{what}={path}: cannot be written ({parent} is not writable)")
+    return path
+
+
+def _check_model_params(name: str, params: dict) -> None:
+    """Bad hyperparameters (unknown, out of range) fail before the data is opened."""
+    from .dynamics import model_class
+    from .paths import check_name
+
+    check_name(name, "model name", "checkpoint folder", SmashgError)  # before it is looked up as a model
+    try:
+        model_class(name)(**(params or {}))
+    except TypeError as exc:
+        raise ConfigError(f"model {name!r}: bad parameters ({exc})") from None
+
+
+def preflight(cfg: DictConfig) -> None:
+    """The checks that need no data: the checkpoint folder, the trainer settings, the model's
+    parameters (run before the dataset is opened, and by :func:`main` before Hydra makes its run folder)."""
+    from .dynamics.lightning_train import trainer_settings
+
+    check_output_folder(cfg.checkpoint_dir, "checkpoint_dir")
+    trainer_settings(OmegaConf.to_container(cfg.trainer, resolve=True))
+    _check_model_params(cfg.model.name, OmegaConf.to_container(cfg.model.params, resolve=True))
+
+
 def run(cfg: DictConfig) -> dict:
     """Train as ``cfg`` says; returns {gesture: checkpoint folder}."""
+    preflight(cfg)
     dataset = open_dataset(cfg.data.path, cfg.data.generate, cfg.data.n_clips, cfg.data.seed)
     pooled = cfg.get("pooled", False)
     if not isinstance(pooled, bool):
@@ -78,7 +120,11 @@ def _hydra_main(cfg: DictConfig) -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
-    precheck("train", sys.argv[1:] if argv is None else list(argv))
+    argv = sys.argv[1:] if argv is None else list(argv)
+    precheck("train", argv)
+    if not any(a.startswith("-") for a in argv):
+        # bad settings are one line before Hydra writes its run folder (runs/train/...)
+        user_errors(lambda: preflight(compose("train", [a for a in argv if not a.lstrip("+~").startswith("hydra")])))()
     _hydra_main()
 
 

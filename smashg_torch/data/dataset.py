@@ -180,16 +180,23 @@ def load_clip(path: str | os.PathLike, labels: Iterable[str] | None = None) -> C
         meta = json.loads(str(arrays.pop("meta")))
     except json.JSONDecodeError as exc:
         raise DatasetError(f"{path}: 'meta' is not valid JSON ({exc})") from None
+    if not isinstance(meta, dict):
+        raise DatasetError(f"{path}: 'meta' must be a JSON object, got {type(meta).__name__}")
     for key in ("label", "fps"):
         if key not in meta:
             raise DatasetError(f"{path}: meta is missing '{key}'")
+    fps = meta["fps"]
+    if isinstance(fps, bool) or not isinstance(fps, (int, float)):
+        raise DatasetError(f"{path}: meta 'fps' must be a number, got {fps!r}")
+    if not isinstance(meta.get("provenance", {}), dict):
+        raise DatasetError(f"{path}: meta 'provenance' must be a JSON object")
     clip = Clip(
         name=meta.get("name", path.stem),
         label=str(meta["label"]),
         mask=arrays.pop("mask"),
         keypoints=arrays.pop("keypoints", None),
         states=arrays.pop("states", None),
-        fps=float(meta["fps"]),
+        fps=float(fps),
         handedness=meta.get("handedness", "unknown"),
         provenance=meta.get("provenance", {}),
         extra=arrays,
@@ -246,9 +253,15 @@ def load_dataset(root: str | os.PathLike) -> Dataset:
     if not manifest_path.is_file():
         raise DatasetError(f"{root}: no {MANIFEST} (not a smashg dataset folder)")
     try:
-        manifest = json.loads(manifest_path.read_text())
+        manifest = json.loads(manifest_path.read_bytes().decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise DatasetError(f"{manifest_path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
     except json.JSONDecodeError as exc:
         raise DatasetError(f"{manifest_path}: not valid JSON ({exc})") from None
+    except OSError as exc:
+        raise DatasetError(f"{manifest_path}: cannot be read ({exc.strerror or exc})") from None
+    if not isinstance(manifest, dict):
+        raise DatasetError(f"{manifest_path}: must hold a JSON object, got a JSON {type(manifest).__name__}")
     if manifest.get("format") != FORMAT_NAME:
         raise DatasetError(f"{manifest_path}: 'format' must be {FORMAT_NAME!r}")
     if manifest.get("version") != FORMAT_VERSION:

@@ -332,23 +332,73 @@ class GestureModel:
 
 
 def load_model(folder: str | os.PathLike) -> GestureModel:
-    """Read a model saved by :meth:`GestureModel.save` (any registered model class)."""
+    """Read a model saved by :meth:`GestureModel.save` (any registered model class).
+
+    A tampered or damaged checkpoint is refused with one :class:`SmashgError` naming the file:
+    ``model.json`` must be an object with ``model``, ``params`` (an object the model accepts)
+    and ``gesture``; ``model.npz`` must hold the model's arrays and the standardiser's (1-D, of
+    one length), every numeric array finite, and the model must predict a step from them.
+    """
     folder = Path(folder)
     meta_path, arr_path = folder / "model.json", folder / "model.npz"
     if not meta_path.is_file() or not arr_path.is_file():
         raise SmashgError(f"{folder}: no trained model here (expected model.json and model.npz); train one first")
     try:
-        meta = json.loads(meta_path.read_text())
+        meta = json.loads(meta_path.read_bytes().decode("utf-8"))
+    except UnicodeDecodeError:
+        raise SmashgError(f"{meta_path}: not UTF-8 text") from None
     except json.JSONDecodeError as exc:
         raise SmashgError(f"{meta_path}: not valid JSON ({exc})") from None
-    if meta.get("format") != CHECKPOINT_FORMAT:
+    if not isinstance(meta, dict) or meta.get("format") != CHECKPOINT_FORMAT:
         raise SmashgError(f"{meta_path}: not a smashg dynamics checkpoint")
-    cls = model_class(meta["model"])
+    for key, kind in (("model", str), ("params", dict), ("gesture", str)):
+        if not isinstance(meta.get(key), kind):
+            raise SmashgError(f"{meta_path}: '{key}' is missing or not a {'string' if kind is str else 'JSON object'}")
+    for key in ("feature_spec", "info"):
+        if meta.get(key) is not None and not isinstance(meta[key], dict):
+            raise SmashgError(f"{meta_path}: '{key}' must be a JSON object")
+    try:
+        cls = model_class(meta["model"])
+    except SmashgError as exc:
+        raise SmashgError(f"{meta_path}: {exc}") from None
+    try:
+        dyn = cls(**meta["params"])
+    except (TypeError, ValueError, SmashgError) as exc:
+        raise SmashgError(f"{meta_path}: bad model parameters ({exc})") from None
     arrays = read_npz(arr_path, "model arrays", SmashgError)
-    dyn = cls(**meta["params"])
-    dyn.set_arrays({k[4:]: v for k, v in arrays.items() if k.startswith("dyn.")})
-    std = Standardizer(mean=arrays["std.mean"], scale=arrays["std.scale"], fixed=arrays.get("std.fixed"))
-    model = GestureModel(dyn, std, meta["gesture"], meta.get("feature_spec"), meta.get("info", {}), meta.get("run_id"))
+    for key in ("std.mean", "std.scale"):
+        if key not in arrays:
+            raise SmashgError(f"{arr_path}: array '{key}' is missing")
+    for key, arr in arrays.items():
+        if arr.dtype == bool:
+            continue
+        if not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
+            raise SmashgError(f"{arr_path}: array '{key}' is not numeric ({arr.dtype})")
+        if not np.isfinite(arr).all():
+            raise SmashgError(f"{arr_path}: array '{key}' holds NaN or infinite values; the checkpoint is damaged, retrain it")
+    mean, scale, fixed = arrays["std.mean"], arrays["std.scale"], arrays.get("std.fixed")
+    if mean.ndim != 1 or not len(mean) or scale.shape != mean.shape or (fixed is not None and fixed.shape != mean.shape):
+        raise SmashgError(f"{arr_path}: the standardiser arrays must be 1-D of one length, got "
+                          f"{mean.shape}, {scale.shape}{'' if fixed is None else f', {fixed.shape}'}")
+    if not (scale > 0).all():
+        raise SmashgError(f"{arr_path}: array 'std.scale' must be positive")
+    if meta.get("dim") is not None and meta["dim"] != len(mean):
+        raise SmashgError(f"{meta_path}: dim {meta['dim']!r} does not match the standardiser's {len(mean)}")
+    try:
+        dyn.set_arrays({k[4:]: v for k, v in arrays.items() if k.startswith("dyn.")})
+    except KeyError as exc:
+        raise SmashgError(f"{arr_path}: array 'dyn.{exc.args[0]}' is missing") from None
+    except (TypeError, ValueError, IndexError, SmashgError) as exc:
+        raise SmashgError(f"{arr_path}: the model arrays do not fit the model ({exc})") from None
+    std = Standardizer(mean=mean, scale=scale, fixed=fixed)
+    model = GestureModel(dyn, std, meta["gesture"], meta.get("feature_spec"), meta.get("info") or {}, meta.get("run_id"))
+    try:  # one step from the origin: arrays of the wrong shape fail here, not in the middle of a command
+        step = np.asarray(model.f(np.zeros((1, std.dim))))
+    except Exception as exc:  # shape mismatches surface as many types (torch, numpy, scikit-learn)
+        raise SmashgError(f"{arr_path}: the model arrays do not fit the model ({type(exc).__name__}: {exc})") from None
+    if step.shape != (1, std.dim):
+        raise SmashgError(f"{arr_path}: the model predicts a step of shape {step.shape} for a state of dimension {std.dim}")
+    model._field = None
     model.folder = folder
     return model
 

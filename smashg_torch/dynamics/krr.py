@@ -29,10 +29,10 @@ class KRRDynamics(DynamicsModel):
             raise ConfigError(f"krr: unknown kernel {kernel!r}; choose one of {', '.join(KERNELS)}")
         if target not in TARGETS:
             raise ConfigError(f"krr: unknown target {target!r}; choose one of {', '.join(TARGETS)}")
-        if not alpha > 0:
-            raise ConfigError(f"krr: alpha must be positive, got {alpha}")
-        if not gamma > 0:
-            raise ConfigError(f"krr: gamma must be positive, got {gamma}")
+        for key, value in (("alpha", alpha), ("gamma", gamma)):
+            if (isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating))
+                    or not np.isfinite(value) or not value > 0):
+                raise ConfigError(f"krr: {key} must be positive (a finite number > 0), got {value!r}")
         self.alpha, self.gamma, self.kernel, self.target = float(alpha), float(gamma), kernel, target
         self.X_fit: np.ndarray | None = None
         self.dual_coef: np.ndarray | None = None

@@ -47,12 +47,57 @@ TRAINER_DEFAULTS = {
 
 
 def trainer_settings(trainer: dict | None) -> dict:
-    """Defaults filled in; unknown keys are an error (a typo should not pass silently)."""
+    """Defaults filled in; unknown keys are an error (a typo should not pass silently), and so is
+    a value out of range: ``max_epochs``, ``batch_size`` integers >= 1; ``patience``,
+    ``val_clips`` integers >= 0; ``lr`` finite > 0; ``weight_decay`` finite >= 0;
+    ``accelerator`` cpu | gpu | auto; ``precision`` 64-true | 32-true; ``seed`` an integer;
+    ``progress`` a bool."""
     trainer = dict(trainer or {})
     unknown = set(trainer) - set(TRAINER_DEFAULTS)
     if unknown:
         raise ConfigError(f"unknown trainer setting(s) {', '.join(sorted(unknown))}; known: {', '.join(TRAINER_DEFAULTS)}")
-    return {**TRAINER_DEFAULTS, **trainer}
+    cfg = {**TRAINER_DEFAULTS, **trainer}
+    _check_trainer(cfg)
+    return cfg
+
+
+ACCELERATORS = ("cpu", "gpu", "auto")
+PRECISIONS = ("64-true", "32-true", "64", "32")
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, (int, np.integer)) and not isinstance(v, bool)
+
+
+def _is_real(v) -> bool:
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) and bool(np.isfinite(v))
+
+
+def _check_trainer(cfg: dict) -> None:
+    """Every setting in range, so that a bad one fails before any log folder is made."""
+    def bad(key, what):
+        raise ConfigError(f"trainer.{key} must be {what}, got {cfg[key]!r}")
+
+    for key in ("max_epochs", "batch_size"):
+        if not (_is_int(cfg[key]) and cfg[key] >= 1):
+            bad(key, "an integer >= 1")
+    for key in ("patience", "val_clips"):
+        if not (_is_int(cfg[key]) and cfg[key] >= 0):
+            bad(key, "an integer >= 0")
+    if not (_is_real(cfg["lr"]) and cfg["lr"] > 0):
+        bad("lr", "a finite number > 0")
+    if not (_is_real(cfg["weight_decay"]) and cfg["weight_decay"] >= 0):
+        bad("weight_decay", "a finite number >= 0")
+    if cfg["accelerator"] not in ACCELERATORS:
+        bad("accelerator", f"one of {', '.join(ACCELERATORS)}")
+    if str(cfg["precision"]) not in PRECISIONS:
+        bad("precision", "64-true or 32-true")
+    if not _is_int(cfg["seed"]):
+        bad("seed", "an integer")
+    if not isinstance(cfg["progress"], bool):
+        bad("progress", "true or false")
+    if cfg["log_dir"] is not None and not isinstance(cfg["log_dir"], (str, os.PathLike)):
+        bad("log_dir", "a folder path or null")
 
 
 def windows(trajectories: list[np.ndarray], k: int) -> np.ndarray:

@@ -50,6 +50,11 @@ def ridge_solve(Phi: np.ndarray, R: np.ndarray, alpha: float) -> np.ndarray:
     return Phi.T @ scipy.linalg.solve(K, R, assume_a="pos")
 
 
+#: the most random features a model may have (the (N, M) feature matrix and the M x M solve
+#: grow with it; 100000 features of 10000 pairs are already 8 GB)
+MAX_FEATURES = 100_000
+
+
 @register("rff")
 class RFFDynamics(DynamicsModel):
     """Ridge regression of the step on ``n_features`` random Fourier features of the RBF kernel.
@@ -61,11 +66,12 @@ class RFFDynamics(DynamicsModel):
 
     def __init__(self, n_features: int = 1000, gamma: float = 0.01, alpha: float = 0.1, seed: int = 0,
                  finetune: bool = False):
-        if isinstance(n_features, bool) or not isinstance(n_features, (int, np.integer)) or n_features < 1:
-            raise ConfigError(f"rff: n_features must be an integer >= 1, got {n_features!r}")
-        if not (isinstance(alpha, (int, float)) and alpha > 0):
+        if (isinstance(n_features, bool) or not isinstance(n_features, (int, np.integer))
+                or not 1 <= n_features <= MAX_FEATURES):
+            raise ConfigError(f"rff: n_features must be an integer >= 1 and <= {MAX_FEATURES}, got {n_features!r}")
+        if not (isinstance(alpha, (int, float)) and not isinstance(alpha, bool) and alpha > 0 and math.isfinite(alpha)):
             raise ConfigError(f"rff: alpha must be positive, got {alpha!r}")
-        if not (isinstance(gamma, (int, float)) and gamma > 0 and math.isfinite(gamma)):
+        if not (isinstance(gamma, (int, float)) and not isinstance(gamma, bool) and gamma > 0 and math.isfinite(gamma)):
             raise ConfigError(f"rff: gamma must be positive, got {gamma!r}")
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
             raise ConfigError(f"rff: seed must be an integer, got {seed!r}")
