@@ -1,8 +1,11 @@
 """Shared command-line plumbing: user errors become one line on stderr and a non-zero exit."""
 from __future__ import annotations
 
+import argparse
 import functools
+import os
 import sys
+from pathlib import Path
 
 from .errors import SmashgError
 
@@ -27,3 +30,24 @@ def user_errors(fn):
             fail("interrupted", 130)
 
     return wrapper
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse, but a usage error is one 'error: ...' line and exit 2, like every other user error."""
+
+    def error(self, message):  # noqa: D401
+        fail(f"{message} (see --help)")
+
+
+def check_writable(path, option: str, *, error=SmashgError) -> Path:
+    """Raise ``error`` unless ``path`` could be created: no part of its folder may be an
+    existing file, and the nearest existing folder above it must be writable."""
+    path = Path(path)
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise error(f"{option} {path}: {parent} is a file, not a folder")
+            if not os.access(parent, os.W_OK | os.X_OK):
+                raise error(f"{option} {path}: {parent} is not writable")
+            break
+    return path

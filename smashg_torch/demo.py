@@ -5,11 +5,16 @@
 Writes to OUT: checkpoints/, synthesis/ (trajectories in the dataset format), the study's
 figures (fig3_vector_fields.png, fig4_synthesis_<gesture>.png, fig5_speeds_<gesture>.png,
 end_poses.png), metrics.json and summary.md.
+
+Every argument is checked before any work (limits: --holdout 0..1000, --n-synth 1..1000,
+--steps 1..10000, --seed 0..2**32-1, --sigma finite >= 0, --alpha and --gamma finite > 0,
+--out a folder that can be made): a bad one is one ``error:`` line, exit 2, nothing written.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import platform
 import time
 from pathlib import Path
@@ -19,7 +24,7 @@ from tqdm.auto import tqdm
 
 from . import __version__
 from .analysis import plots
-from .cli import user_errors
+from .cli import ArgumentParser, check_writable, fail, user_errors
 from .errors import SmashgError
 from .data.builtin import open_dataset
 from .data.dataset import save_dataset
@@ -32,7 +37,7 @@ from .training import ALL, fit_models
 
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(prog="python -m smashg_torch.demo", description=__doc__,
+    p = ArgumentParser(prog="python -m smashg_torch.demo", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", default="runs/demo", help="output folder (default: runs/demo)")
     p.add_argument("--data", default="data/builtin", help="dataset folder; the built-in data is made there if absent (default: data/builtin)")
@@ -49,9 +54,45 @@ def parse_args(argv=None):
     p.add_argument("--render-backend", default="auto", choices=("auto", "egl", "osmesa", "matplotlib"),
                    help="renderer (default: auto, the first of egl, osmesa, matplotlib that works)")
     args = p.parse_args(argv)
-    if args.holdout < 0 or args.n_synth < 1 or args.steps < 1 or args.sigma < 0:
-        p.error("--holdout must be >= 0, --n-synth and --steps >= 1, --sigma >= 0")
+    check_args(args)
     return args
+
+
+MAX_HOLDOUT = 1000
+MAX_N_SYNTH = 1000
+MAX_STEPS = 10000
+MAX_SEED = 2**32 - 1
+
+
+def check_args(args) -> None:
+    """Every argument is checked here, before any work or folder: a bad one is one ``error:``
+    line and exit 2 (see :data:`MAX_STEPS` and the other limits)."""
+    def whole(name, value, lo, hi):
+        if not lo <= value <= hi:
+            fail(f"--{name} must be in {lo}..{hi}, got {value}")
+
+    whole("holdout", args.holdout, 0, MAX_HOLDOUT)
+    whole("n-synth", args.n_synth, 1, MAX_N_SYNTH)
+    whole("steps", args.steps, 1, MAX_STEPS)
+    whole("seed", args.seed, 0, MAX_SEED)
+    if not (math.isfinite(args.sigma) and args.sigma >= 0):
+        fail(f"--sigma must be a finite number >= 0, got {args.sigma}")
+    for name in ("alpha", "gamma"):
+        value = getattr(args, name)
+        if not (math.isfinite(value) and value > 0):
+            fail(f"--{name} must be a finite number > 0, got {value}")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        fail(f"--out {out}: exists and is not a folder")
+    try:
+        check_writable(out, "--out")
+        data = Path(args.data)
+        if data.exists() and not data.is_dir():
+            raise SmashgError(f"--data {data}: exists and is not a folder")
+        if not data.exists():
+            check_writable(data, "--data")
+    except SmashgError as exc:
+        fail(str(exc))
 
 
 def render_list(choice: str, dataset) -> list[str]:
@@ -130,6 +171,13 @@ def run(args) -> dict:
     t_start = time.perf_counter()
     out = Path(args.out)
     bar = tqdm(total=8, bar_format="{desc:<38} {bar:20} {n_fmt}/{total_fmt} [{elapsed}]")
+    try:
+        return _run(args, bar, out, t_start)
+    finally:
+        bar.close()  # ends the bar's line, so an error message starts on a line of its own
+
+
+def _run(args, bar, out: Path, t_start: float) -> dict:
     bar.set_description("loading data")
     dataset = open_dataset(args.data, generate=True, seed=args.seed, log=lambda m: tqdm.write(m))
     spec = FeatureSpec() if dataset.kind == "hand" else None

@@ -63,7 +63,7 @@ import cv2
 import numpy as np
 
 from . import __version__
-from .cli import fail, user_errors
+from .cli import ArgumentParser, check_writable, user_errors
 from .data.dataset import Clip, Dataset, save_dataset
 from .errors import ConfigError, SmashgError
 from .fileio import staged_folder
@@ -446,12 +446,12 @@ def extract(input_path, out, *, label: str | None = None, backend: str = "mediap
             log=print) -> Dataset:
     """Extract every clip of ``input_path`` and write the dataset to ``out`` (atomically)."""
     options = (options or ExtractOptions()).check()
-    sources = find_sources(input_path, label)
-    out = Path(out)
-    if out.exists() and not overwrite:
-        raise ExtractError(f"{out}: already exists (pass --overwrite to replace it)")
+    out = check_writable(out, "--out", error=ExtractError)
     if out.exists() and not out.is_dir():
         raise ExtractError(f"{out}: exists and is not a folder; give another --out")
+    if out.exists() and not overwrite:
+        raise ExtractError(f"{out}: already exists (pass --overwrite to replace it)")
+    sources = find_sources(input_path, label)
     if backend not in available_backends():
         raise ConfigError(f"unknown pose backend {backend!r}; available: {', '.join(available_backends())}")
     estimator = make_backend(backend, tracking=tracking, device=device, threads=threads, server=server, token=token)
@@ -486,15 +486,8 @@ def extract(input_path, out, *, label: str | None = None, backend: str = "mediap
 
 
 # --- command line ---------------------------------------------------------------------------------
-class Parser(argparse.ArgumentParser):
-    """argparse whose usage errors are one 'error: ...' line and exit 2."""
-
-    def error(self, message):
-        fail(f"{message} (see --help)")
-
-
 def parse_args(argv=None):
-    p = Parser(prog="python -m smashg_torch.extract", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = ArgumentParser(prog="python -m smashg_torch.extract", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("input", help="a video, an image, a folder of images, or a folder of <gesture>/<clip>.mp4")
     p.add_argument("--out", required=True, help="dataset folder to write (must not exist unless --overwrite)")
     p.add_argument("--label", default=None, help="gesture label of the clips (default: the <gesture>/ folder names, else 'unlabeled')")

@@ -38,7 +38,8 @@ axis-angle (the model's convention; MANO with ``flat_hand_mean``), ``betas`` (10
 hand model, side, mano_dir, source, settings, the frames left out). In memory,
 :func:`fit_keypoints` also returns ``clipped_deg`` (T,): how far each frame's angles lay
 outside the joint limits before they were clipped (a validity measure; not saved). A bad input (missing
-file, bad MANO file, unknown hand model, no valid frame) prints one ``error:`` line, exits
+file, bad MANO file, unknown hand model, no valid frame, ``--iters`` outside 0..1000, ``--out`` a
+folder or under a file) prints one ``error:`` line, exits
 with status 2 and writes nothing.
 """
 from __future__ import annotations
@@ -55,7 +56,7 @@ import numpy as np
 import torch
 from scipy.spatial.transform import Rotation, Slerp
 
-from .cli import user_errors
+from .cli import ArgumentParser, check_writable, user_errors
 from .errors import DatasetError, SmashgError
 from .fileio import atomic_write, read_npz
 from .hand_model import HAND_MODELS, HandModel, load_hand_model
@@ -64,6 +65,7 @@ from .hand_model.anatomy import MANO_PARENTS
 from .hand_model.lbs import batch_rodrigues, left_jacobian, tree_levels
 from .layout import BONES, CANONICAL_FROM_MANO21, INDEX_MCP, MANO21_FROM_CANONICAL, MIDDLE_MCP, NUM_KEYPOINTS, PINKY_MCP, RING_MCP, WRIST
 
+MAX_ITERS = 1000  # --iters limit of the command line (the default 12 converges on clean data)
 FORMAT_NAME = "smashg-poses"
 FORMAT_VERSION = 1
 PALM_KEYPOINTS = (WRIST, INDEX_MCP, MIDDLE_MCP, RING_MCP, PINKY_MCP)
@@ -609,7 +611,7 @@ def _read_input(path: Path, clip_name: str | None):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m smashg_torch.ik", description=__doc__.split("\n\n")[0],
+    p = ArgumentParser(prog="python -m smashg_torch.ik", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("input", type=Path, help="a clip .npz, or a dataset folder (with --clip)")
     p.add_argument("--out", type=Path, required=True, help="POSES.npz to write (exactly this path; no suffix is added)")
@@ -618,7 +620,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mano-dir", type=Path, help="folder with your MANO_LEFT.pkl / MANO_RIGHT.pkl (for --hand mano)")
     p.add_argument("--side", choices=("left", "right"), help="hand side (default: the clip's handedness, else left)")
     p.add_argument("--device", default="cpu", help="cpu | cuda (default cpu)")
-    p.add_argument("--iters", type=int, default=IKSettings.iters, help=f"Levenberg-Marquardt steps (default {IKSettings.iters})")
+    p.add_argument("--iters", type=int, default=IKSettings.iters, help=f"Levenberg-Marquardt steps, 0..{MAX_ITERS} (default {IKSettings.iters})")
     p.add_argument("--frame-by-frame", action="store_true", help="solve each frame on its own (slow; for comparison)")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None, help="progress bar (default: when stderr is a terminal)")
     return p
@@ -627,8 +629,11 @@ def build_parser() -> argparse.ArgumentParser:
 @user_errors
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    if args.iters < 0:
-        raise IKError(f"--iters must be >= 0, got {args.iters}")
+    if not 0 <= args.iters <= MAX_ITERS:
+        raise IKError(f"--iters must be >= 0 and <= {MAX_ITERS}, got {args.iters}")
+    if args.out.is_dir():
+        raise IKError(f"--out {args.out}: is a folder; give the POSES.npz file to write")
+    check_writable(args.out, "--out", error=IKError)
     if args.hand not in HAND_MODELS:
         raise IKError(f"unknown hand model {args.hand!r}; known: {', '.join(HAND_MODELS)}")
     if args.device.startswith("cuda") and not torch.cuda.is_available():

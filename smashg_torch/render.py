@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .cli import user_errors
+from .cli import ArgumentParser, check_writable, user_errors
 from .data.dataset import MANIFEST, load_clip, load_dataset
 from .rendering.errors import RenderError
 from .rendering.mesh import BACKENDS, MeshRenderer
@@ -106,7 +106,7 @@ def load_input(path, clip_name: str | None = None):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m smashg_torch.render", description=__doc__,
+    p = ArgumentParser(prog="python -m smashg_torch.render", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("input", help="POSES.npz, a clip .npz, a dataset folder or a rollout output folder")
     p.add_argument("--clip", help="clip name inside a dataset / rollout folder")
@@ -147,6 +147,9 @@ def main(argv=None) -> int:
     if not (args.out or gif or args.frames):
         raise RenderError("nothing to write: give --out, --gif PATH or --frames DIR")
     check_outputs(args.out, gif, args.frames)
+    for option, path in (("--out", args.out), ("--gif", gif), ("--frames", args.frames)):
+        if path is not None:
+            check_writable(path, option, error=RenderError)
 
     kind, data, fps, name = load_input(args.input, args.clip)
     fps = args.fps or fps or DEFAULT_FPS

@@ -67,7 +67,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from .cli import fail, user_errors
+from .cli import ArgumentParser, user_errors
 from .errors import ConfigError
 from .pose.crop import rect_from_landmarks
 from .pose.remote import (AUTH, DEFAULT_MAX_BYTES, DEFAULT_PORT, ERROR, ESTIMATE, FLAG_CLOSE, FLAG_RESET, FLAG_TRACK,
@@ -163,6 +163,8 @@ class PoseServer:
                             ("max-queued-bytes", max_queued_bytes)):
             if not isinstance(value, int) or value < 1:
                 raise ConfigError(f"--{name} must be a positive integer, got {value!r}")
+        if threads is not None and (not isinstance(threads, int) or isinstance(threads, bool) or not 1 <= threads <= 1024):
+            raise ConfigError(f"--threads must be an integer in 1..1024, got {threads!r}")
         if max_queued_bytes < max_bytes:
             raise ConfigError(f"--max-queued-bytes ({max_queued_bytes}) must be at least --max-bytes ({max_bytes})")
         for name, value in (("read-timeout", read_timeout), ("idle-timeout", idle_timeout), ("hello-timeout", hello_timeout),
@@ -596,13 +598,8 @@ class ServerThread:
 
 
 # --- command line ---------------------------------------------------------------------------------
-class Parser(argparse.ArgumentParser):
-    def error(self, message):
-        fail(f"{message} (see --help)")
-
-
 def parse_args(argv=None):
-    p = Parser(prog="python -m smashg_torch.serve", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = ArgumentParser(prog="python -m smashg_torch.serve", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default: 127.0.0.1, this machine only)")
     p.add_argument("--port", type=int, default=DEFAULT_PORT, help=f"TCP port, 0 for any free one (default: {DEFAULT_PORT})")
     p.add_argument("--model", default="full", choices=("full", "lite"), help="landmark network (default: full)")
