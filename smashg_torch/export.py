@@ -40,7 +40,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from .cli import user_errors
+from .cli import ArgumentParser, user_errors
 from .errors import SmashgError
 from .fileio import atomic_write
 
@@ -400,7 +400,7 @@ def _check_export(path, name, model, field, dtype, roll) -> float:
 
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(prog="python -m smashg_torch.export", description=__doc__,
+    p = ArgumentParser(prog="python -m smashg_torch.export", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter,
                                 epilog=f"Limits (checked before any work): --rollout-steps <= {MAX_ROLLOUT_STEPS}, "
                                        f"0 < --delta <= {MAX_DELTA:g}; --out must be a file name in a writable folder.")

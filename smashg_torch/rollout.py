@@ -59,7 +59,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from .cli import fail, user_errors
+from .cli import ArgumentParser, fail, user_errors
 from .data.builtin import open_dataset
 from .data.dataset import Clip, Dataset, save_dataset
 from .dynamics import SOLVERS, GestureModel, check_same_run, load_model, model_class
@@ -89,11 +89,7 @@ LIMITS_HELP = (f"Limits (checked before any work): steps <= {MAX_STEPS} (raise w
                f"rtol and atol >= {MIN_TOL:g}, n x (steps + 1) x D <= {MAX_VALUES:g} numbers of output.")
 
 
-class Parser(argparse.ArgumentParser):
-    """argparse, but a usage error is one 'error: ...' line and exit 2, like every other user error."""
-
-    def error(self, message):  # noqa: D401
-        fail(f"{message} (see --help)")
+Parser = ArgumentParser  # the shared one: a usage error is one 'error: ...' line and exit 2
 
 
 GESTURE_HELP = ("gesture label of the dataset (e.g. ok, thumbs_up, Angle; thumbs-up or OK where unambiguous), "

@@ -113,3 +113,10 @@ def test_demo_error_after_the_progress_bar_starts_is_on_its_own_line(tmp_path, c
     last = err.rstrip("\n").split("\n")[-1]
     assert last.startswith("error: --render: unknown gesture(s) nope"), repr(err[-300:])
     assert not (tmp_path / "demo").exists()
+
+
+def test_export_usage_errors_are_one_line(capsys):
+    from smashg_torch import export as ex
+
+    code, out, err = run_main(ex.main, ["--rollout-steps", "many"], capsys)
+    assert code == 2 and err.strip().count("\n") == 0 and err.startswith("error:") and "usage:" not in err
