@@ -33,3 +33,28 @@ def run_main(main, argv, capsys):
         code = exc.code
     cap = capsys.readouterr()
     return code, cap.out, cap.err
+
+
+def read_message(s):
+    """The pose server's next message on socket ``s`` (wire format in smashg_torch.pose.remote):
+    (type, flags, id, JSON body), or None at the end of the stream."""
+    import json
+
+    from smashg_torch.pose.remote import HEADER, MAGIC
+
+    def exactly(n):
+        data = b""
+        while len(data) < n:
+            chunk = s.recv(n - len(data))
+            if not chunk:
+                return None
+            data += chunk
+        return data
+
+    header = exactly(HEADER.size)
+    if header is None:
+        return None
+    magic, _, msg_type, flags, rid, length = HEADER.unpack(header)
+    assert magic == MAGIC
+    body = exactly(length) if length else b""
+    return msg_type, flags, rid, json.loads(body) if body else {}

@@ -62,18 +62,24 @@ TRAIN_CASES = [
 ]
 
 
-@pytest.mark.parametrize("args,message", TRAIN_CASES)
-def test_train_bad_input_is_one_line_exit_2_nothing_written(data, tmp_path, monkeypatch, capsys, args, message):
+def assert_refused_and_nothing_written(command, module, base, out_key, args, message, tmp_path, monkeypatch, capsys):
+    """Run ``command`` in-process in ``tmp_path`` (``FILE`` in ``args`` is an existing file there,
+    ``out_key`` defaults to a folder in it): exit 2, one error line with ``message``, no file made."""
     monkeypatch.chdir(tmp_path)
     (tmp_path / "FILE").write_text("not a folder")
     args = [a.replace("FILE", str(tmp_path / "FILE")) for a in args]
-    if not any(a.startswith("checkpoint_dir=") for a in args):
-        args.append(f"checkpoint_dir={tmp_path / 'ck'}")
+    if not any(a.startswith(f"{out_key}=") for a in args):
+        args.append(f"{out_key}={tmp_path / 'out'}")
     before = files_under(tmp_path)
-    code, out, err = run_main(in_process("train", train),
-                              ["gesture=all", f"data.path={data}", "data.generate=false", *args], capsys)
+    code, out, err = run_main(in_process(command, module), [*base, *args], capsys)
     assert code == 2 and message in one_error_line(err), err
     assert files_under(tmp_path) == before
+
+
+@pytest.mark.parametrize("args,message", TRAIN_CASES)
+def test_train_bad_input_is_one_line_exit_2_nothing_written(data, tmp_path, monkeypatch, capsys, args, message):
+    assert_refused_and_nothing_written("train", train, ["gesture=all", f"data.path={data}", "data.generate=false"],
+                                       "checkpoint_dir", args, message, tmp_path, monkeypatch, capsys)
 
 
 EVALUATE_CASES = [
@@ -88,16 +94,8 @@ EVALUATE_CASES = [
 
 @pytest.mark.parametrize("args,message", EVALUATE_CASES)
 def test_evaluate_bad_input_is_one_line_exit_2_nothing_written(data, tmp_path, monkeypatch, capsys, args, message):
-    monkeypatch.chdir(tmp_path)
-    (tmp_path / "FILE").write_text("not a folder")
-    args = [a.replace("FILE", str(tmp_path / "FILE")) for a in args]
-    if not any(a.startswith("out=") for a in args):
-        args.append(f"out={tmp_path / 'out'}")
-    before = files_under(tmp_path)
-    code, out, err = run_main(in_process("evaluate", evaluate),
-                              [f"data.path={data}", "data.generate=false", "folds=2", *args], capsys)
-    assert code == 2 and message in one_error_line(err), err
-    assert files_under(tmp_path) == before
+    assert_refused_and_nothing_written("evaluate", evaluate, [f"data.path={data}", "data.generate=false", "folds=2"],
+                                       "out", args, message, tmp_path, monkeypatch, capsys)
 
 
 # -------------------------------------------------------------------------- datasets

@@ -14,6 +14,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from conftest import read_message
 
 from smashg_torch.pose.remote import (AUTH, ERROR, ESTIMATE, FLAG_CLOSE, HEADER, HEALTH, HEALTH_REPLY, MAGIC, RESULT,
                                       RemoteError, RemoteHands, image_dimensions, pack)
@@ -29,26 +30,6 @@ def raw(address, timeout=10.0) -> socket.socket:
     s = socket.create_connection(address, timeout=timeout)
     s.settimeout(timeout)
     return s
-
-
-def read_message(s):
-    """(type, flags, id, JSON body) of the next message, or None at the end of the stream."""
-    def exactly(n):
-        data = b""
-        while len(data) < n:
-            chunk = s.recv(n - len(data))
-            if not chunk:
-                return None
-            data += chunk
-        return data
-
-    header = exactly(HEADER.size)
-    if header is None:
-        return None
-    magic, _, msg_type, flags, rid, length = HEADER.unpack(header)
-    assert magic == MAGIC
-    body = exactly(length) if length else b""
-    return msg_type, flags, rid, json.loads(body) if body else {}
 
 
 def closed_by_server(s) -> bool:
