@@ -143,20 +143,21 @@ def synthesis_checks(dataset, models, syn, train_idx) -> dict:
     from .analysis import validity as V
     from .data.dataset import Clip
 
-    starts, per_gesture, hits = [], {}, []
+    starts, per_gesture, rows, hits = [], {}, [], []
     gesture_models = {g: models[g] for g in dataset.labels}
-    kps, zs, ms, refs = [], [], [], []
     for g in dataset.labels:
         clips = [dataset.clips[i] for i in train_idx if dataset.clips[i].label == g]
         starts += clips
         by_name = {c.name: c.keypoints[c.mask] for c in clips}
-        per_gesture[g] = V.synthesis_validity(syn[g], models[g], clips)
+        mine = [V.trajectory_validity(kp, models[g], syn[g].z[i], ref=by_name[syn[g].starts[i]])
+                for i, kp in enumerate(syn[g].keypoints)]  # one IK fit per synthesis
+        per_gesture[g] = V.summarise(mine)
+        rows += mine
         for i, kp in enumerate(syn[g].keypoints):
-            kps.append(kp), zs.append(syn[g].z[i]), ms.append(models[g]), refs.append(by_name[syn[g].starts[i]])
             clip = Clip(f"{g}_syn_{i}", g, np.ones(len(kp), bool), keypoints=kp, fps=dataset.clips[0].fps)
             hits.append(recognise(gesture_models, clip)[0] == g)
     real = V.real_clips_validity(starts)
-    synth = V.validity_of(kps, ms, zs, refs=refs)
+    synth = V.summarise(rows)
     return {"real": real, "synthesis": synth, "compare": V.compare(synth, real),
             "synthesis_recognised": float(np.mean(hits)), "per_gesture": per_gesture}
 
