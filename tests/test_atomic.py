@@ -156,3 +156,48 @@ def test_rollout_output_interrupted_between_the_renames_keeps_the_earlier_output
             (tmp / "rollout.json").write_text('{"new": 1}')
     monkeypatch.undo()
     assert fired and (out / "rollout.json").read_text() == "{}" and siblings(tmp_path) == ["r"]
+
+
+def _small_dataset(n, value):
+    clips = [Clip(name=f"c{i}", label="a", mask=np.ones(5, bool), states=np.full((5, 2), float(value))) for i in range(n)]
+    return Dataset(clips, ["a"])
+
+
+@pytest.mark.parametrize("moment", ["while writing clips", "between the renames"])
+def test_an_interrupt_while_overwriting_a_dataset_leaves_the_old_one_whole(tmp_path, monkeypatch, moment):
+    from smashg_torch.data import load_dataset
+    from smashg_torch.data import dataset as dataset_mod
+
+    root = tmp_path / "ds"
+    save_dataset(_small_dataset(3, 1.0), root)
+    fired = []
+    if moment == "while writing clips":
+        real_save = dataset_mod.save_clip
+
+        def save_clip(clip, path):
+            if clip.name == "c1":
+                fired.append(1)
+                raise KeyboardInterrupt
+            return real_save(clip, path)
+
+        monkeypatch.setattr(dataset_mod, "save_clip", save_clip)
+    else:
+        real = os.replace
+
+        def replace(src, dst):
+            if not fired and str(dst) == str(root):
+                fired.append(1)
+                raise KeyboardInterrupt  # the old dataset is aside, the new one not yet in
+            return real(src, dst)
+
+        monkeypatch.setattr(os, "replace", replace)
+    with pytest.raises(KeyboardInterrupt):
+        save_dataset(_small_dataset(2, 2.0), root, overwrite=True)
+    monkeypatch.undo()
+    assert fired
+    old = load_dataset(root)  # the manifest names exactly the clips that are there
+    assert [c.name for c in old.clips] == ["c0", "c1", "c2"] and all(np.all(c.states == 1.0) for c in old.clips)
+    assert siblings(tmp_path) == ["ds"]
+    save_dataset(_small_dataset(2, 2.0), root, overwrite=True)
+    new = load_dataset(root)
+    assert [c.name for c in new.clips] == ["c0", "c1"] and all(np.all(c.states == 2.0) for c in new.clips)

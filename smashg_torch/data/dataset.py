@@ -25,8 +25,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable
@@ -34,7 +32,7 @@ from typing import Iterable
 import numpy as np
 
 from ..errors import DatasetError
-from ..fileio import atomic_write, read_npz
+from ..fileio import atomic_write, read_npz, staged_folder
 from ..layout import NUM_KEYPOINTS
 from ..paths import check_name, resolve_inside
 
@@ -215,9 +213,9 @@ def save_dataset(dataset: Dataset, root: str | os.PathLike, overwrite: bool = Fa
     root = Path(root)
     if root.exists() and not overwrite:
         raise DatasetError(f"{root}: already exists (pass overwrite=True to replace it)")
-    root.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=root.parent, prefix=f".{root.name}."))
-    try:
+    # staged whole: an existing dataset is renamed aside before the new one is renamed in,
+    # and only then removed, so an interrupt leaves either the old dataset or the new one
+    with staged_folder(root) as tmp:
         entries = []
         for clip in dataset.clips:
             rel = Path(clip.label) / f"{clip.name}.npz"
@@ -234,12 +232,6 @@ def save_dataset(dataset: Dataset, root: str | os.PathLike, overwrite: bool = Fa
             "clips": entries,
         }
         (tmp / MANIFEST).write_text(json.dumps(manifest, indent=1))
-        if root.exists():
-            shutil.rmtree(root)
-        os.replace(tmp, root)
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp)
     dataset.root = root
     return root
 
