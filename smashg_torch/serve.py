@@ -76,6 +76,44 @@ from .pose.remote import (AUTH, DEFAULT_MAX_BYTES, DEFAULT_PORT, ERROR, ESTIMATE
 from .pose.result import HandRect
 
 log = logging.getLogger("smashg_torch.serve")
+
+
+class LogRateLimit(logging.Filter):
+    """Let through at most ``burst`` records of the same message template per ``window``
+    seconds; the rest are counted and summarised in one line when the next window opens
+    ("... (N more like this in the last W s)"), so that a flood of bad clients cannot fill the
+    disk or hide the server's other messages. Records without a repeated template pass."""
+
+    def __init__(self, burst: int = 20, window: float = 10.0, clock=time.monotonic):
+        super().__init__()
+        self.burst, self.window, self.clock = int(burst), float(window), clock
+        self._seen: dict[tuple[int, str], list] = {}  # template -> [window start, passed, suppressed]
+        self._lock = threading.Lock()
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        key = (record.levelno, str(record.msg))
+        now = self.clock()
+        with self._lock:
+            state = self._seen.get(key)
+            if state is None or now - state[0] >= self.window:
+                suppressed = state[2] if state is not None else 0
+                self._seen[key] = [now, 1, 0]
+                if len(self._seen) > 1000:  # templates are few; never let the table grow without bound
+                    for k in [k for k, v in self._seen.items() if now - v[0] >= self.window]:
+                        del self._seen[k]
+                if suppressed:
+                    record.msg = f"{record.msg} ({suppressed} more like this in the last {self.window:g} s, not shown)"
+                return True
+            if state[1] < self.burst:
+                state[1] += 1
+                return True
+            state[2] += 1
+            return False
+
+
+log.addFilter(LogRateLimit())
+
+
 DEFAULT_MAX_PIXELS = 4096 * 4096
 #: the smallest image side accepted (the estimator needs a few pixels)
 MIN_SIDE = 8

@@ -415,3 +415,41 @@ def test_good_clients_are_served_under_attack():
         print(f"under attack: 8 clients x 5 frames in {elapsed:.2f} s, latency max {max(latencies):.2f} s, "
               f"RSS growth {growth:.0f} MB, stats {srv.pose_server.stats}")
         assert growth < 200, growth
+
+
+# --- (f) the log under a flood ----------------------------------------------------------------------
+def test_log_rate_limit_counts_and_summarises_repeats():
+    import logging
+
+    from smashg_torch.serve import LogRateLimit
+
+    now = [0.0]
+    limit = LogRateLimit(burst=3, window=10.0, clock=lambda: now[0])
+
+    def record(msg, level=logging.WARNING):
+        return logging.LogRecord("x", level, __file__, 1, msg, ("peer",), None)
+
+    passed = [limit.filter(record("%s: bad header; disconnecting")) for _ in range(50)]
+    assert passed == [True] * 3 + [False] * 47
+    assert limit.filter(record("%s: connected", logging.INFO))  # another template is not held back
+    now[0] = 10.5
+    r = record("%s: bad header; disconnecting")
+    assert limit.filter(r) and "47 more like this" in r.getMessage()
+    r = record("%s: bad header; disconnecting")
+    assert limit.filter(r) and "more like this" not in r.getMessage()
+
+
+def test_a_flood_of_garbage_clients_logs_a_bounded_number_of_lines(server, caplog):
+    with caplog.at_level("INFO", logger="smashg_torch.serve"):
+        for _ in range(60):
+            s = raw(server.address)
+            s.sendall(b"GET / HTTP/1.1\r\n\r\n" + b"x" * 64)
+            assert closed_by_server(s)
+            s.close()
+        time.sleep(0.2)
+    lines = [r for r in caplog.records if r.name == "smashg_torch.serve"]
+    per_template = {}
+    for r in lines:
+        per_template[r.msg] = per_template.get(r.msg, 0) + 1
+    assert per_template and max(per_template.values()) <= 20, per_template
+    assert len(lines) < 60 * 2  # without the limit: connected + refused + closed for each of the 60
