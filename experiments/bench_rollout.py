@@ -37,10 +37,10 @@ from sklearn.kernel_ridge import KernelRidge
 from smashg_torch.data.synthetic import generate_dataset
 from smashg_torch.dynamics import integrate
 from smashg_torch.export import OnnxField, export_field, export_rollout, onnx_rollout
-from smashg_torch.states import clip_states
+from smashg_torch.features import clip_states
 from smashg_torch.features import FeatureSpec
 from smashg_torch.synthesis import first_valid, rollout
-from smashg_torch.training import fit_models
+from smashg_torch.dynamics.fitting import fit_models
 
 
 def best_time(fn, repeats):

@@ -12,11 +12,11 @@ the LASA files; see ``smashg_torch.data.lasa``) and every model:
   out from each held-out demo's first point for as many steps as the demo has;
 - training demos: a model fitted on all 7 demos is rolled out from each demo's first point.
 
-Each fit goes through ``smashg_torch.training.fit_models`` on a dataset of that one shape, so
+Each fit goes through ``smashg_torch.dynamics.fitting.fit_models`` on a dataset of that one shape, so
 the standardiser is fitted per shape on the training demos, and the rollout uses each model's
 own integrator (``GestureModel.step``). The error is the DTW distance between rollout and
 demo with the Euclidean cost, averaged along the warping path (mm per step;
-``smashg_torch.evaluation.dtw_distance``). A rollout that leaves the numbers (inf / NaN) counts
+``smashg_torch.analysis.evaluation.dtw_distance``). A rollout that leaves the numbers (inf / NaN) counts
 as diverged and as an infinite error.
 
 The baseline, computed in the same run, is the study's kernel ridge: RBF, alpha 0.1, gamma
@@ -114,7 +114,7 @@ def model_settings(name: str) -> tuple[dict, dict]:
 
 def demo_error(model, states: np.ndarray) -> float:
     """Roll ``model`` out from the demo's first point for len(demo) - 1 steps; DTW in mm per step."""
-    from smashg_torch.evaluation import dtw_distance
+    from smashg_torch.analysis.evaluation import dtw_distance
 
     with np.errstate(all="ignore"):
         path = predict(model, states[0], len(states) - 1)
@@ -140,7 +140,7 @@ class Runner:
         self.fit_seconds, self.fits = 0.0, 0
 
     def fit(self, shape_data, shape: str, train_idx: list[int]):
-        from smashg_torch.training import fit_models
+        from smashg_torch.dynamics.fitting import fit_models
 
         settings = dict(self.trainer)
         settings["log_dir"] = str(Path(self.log_root) / self.key / f"fit{self.fits:04d}" / "{gesture}")

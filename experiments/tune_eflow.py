@@ -48,7 +48,7 @@ def load_shape(name: str) -> list[np.ndarray]:
 
 def dtw(a: np.ndarray, b: np.ndarray) -> float:
     """Mean Euclidean cost along the optimal warping path (the library's DTW)."""
-    from smashg_torch.evaluation import dtw_distance
+    from smashg_torch.analysis.evaluation import dtw_distance
 
     return dtw_distance(a, b)
 

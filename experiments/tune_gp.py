@@ -17,8 +17,8 @@ numbered 0..6 in file order; demo 6 is the held-out demo, never used for choosin
 
 Score: DTW (Euclidean frame cost, mean along the warping path, mm/step) between the model's
 rollout from the demo's first point, as many steps as the demo, and the demo
-(:func:`smashg_torch.evaluation.clip_metrics`). The standardiser is fitted per shape on the
-fit's training demos (:func:`smashg_torch.training.fit_models`).
+(:func:`smashg_torch.analysis.evaluation.clip_metrics`). The standardiser is fitted per shape on the
+fit's training demos (:func:`smashg_torch.dynamics.fitting.fit_models`).
 """
 from __future__ import annotations
 
@@ -57,8 +57,8 @@ def shape_dataset(name: str, demos: list[np.ndarray]):
 
 
 def fit_and_score(dataset, label, model, params, train_idx, score_idx) -> dict[int, float]:
-    from smashg_torch.evaluation import clip_metrics
-    from smashg_torch.training import fit_models
+    from smashg_torch.analysis.evaluation import clip_metrics
+    from smashg_torch.dynamics.fitting import fit_models
 
     m = fit_models(dataset, [label], model, params, train_idx=train_idx, trainer=TRAINER)[label]
     out = {i: clip_metrics(m, dataset.clips[i])["dtw"] for i in score_idx}

@@ -7,14 +7,14 @@
     python experiments/tune_inner.py --model krr --data DIR --grid '{"alpha": [0.01, 0.1]}' --inner-folds 2
 
 For every label the outer held-out clips are set aside first: the last ``--outer-holdout`` clips
-of the label by name (:func:`smashg_torch.states.split_holdout`; default 2 for hand data, as
+of the label by name (:func:`smashg_torch.features.split_holdout`; default 2 for hand data, as
 ``data.holdout=2`` of the built-in data, and 1 for state data, i.e. demo 7 of each LASA shape).
 They are never fitted on, never scored and never used for the standardiser. The remaining
 (training) clips of each label are split into ``--inner-folds`` folds (clip j of a label, by
 name, goes to fold ``j mod k``); for every setting of the grid and every inner fold, one model
-per label is fitted on the other folds' clips (:func:`smashg_torch.training.fit_models`, which
+per label is fitted on the other folds' clips (:func:`smashg_torch.dynamics.fitting.fit_models`, which
 also fits the standardiser on them) and scored on the fold's clips with
-:func:`smashg_torch.evaluation.clip_metrics`: ``one_step`` (mean error of one step from the true
+:func:`smashg_torch.analysis.evaluation.clip_metrics`: ``one_step`` (mean error of one step from the true
 frame) and ``dtw`` (the rollout from the clip's first frame, as long as the clip, against the
 clip after dynamic time warping). Hand errors are mean per-joint distances in mm; state errors
 are Euclidean distances in the data's units. A diverged rollout counts as an infinite DTW.
@@ -158,7 +158,7 @@ def resolve_labels(dataset, text: str | None) -> list[str]:
 def inner_split(dataset, outer_holdout: int, inner_folds: int) -> tuple[list[int], list[int], dict[int, int]]:
     """``(train, outer, fold_of)``: the outer training and held-out clip indices, and the inner
     fold of every training clip (clip j of its label, by name, -> ``j mod inner_folds``)."""
-    from smashg_torch.states import split_holdout
+    from smashg_torch.features import split_holdout
 
     if isinstance(inner_folds, bool) or not isinstance(inner_folds, int) or inner_folds < 2:
         raise ConfigError(f"--inner-folds must be an integer >= 2, got {inner_folds!r}")
@@ -191,9 +191,9 @@ def tune(dataset, model: str, settings: list[dict], labels: list[str] | None = N
     """
     from tqdm.auto import tqdm
 
-    from smashg_torch.evaluation import clip_metrics
+    from smashg_torch.analysis.evaluation import clip_metrics
     from smashg_torch.features import FeatureSpec
-    from smashg_torch.training import fit_models
+    from smashg_torch.dynamics.fitting import fit_models
 
     labels = list(dataset.labels) if labels is None else list(labels)
     if outer_holdout is None:
@@ -286,9 +286,9 @@ def main(argv=None) -> int:
                 raise ConfigError("--standardizer must be a JSON object")
             standardizer = {**standardizer, **override}
         from smashg_torch.dynamics import model_class
-        from smashg_torch.dynamics.lightning_train import trainer_settings
+        from smashg_torch.dynamics.lightning import trainer_settings
         from smashg_torch.features import FeatureSpec
-        from smashg_torch.training import standardizer_settings
+        from smashg_torch.dynamics.fitting import standardizer_settings
 
         trainer = {**trainer, **trainer_cli}
         trainer_settings(trainer)

@@ -28,12 +28,12 @@ from .cli import ArgumentParser, check_writable, fail, user_errors
 from .errors import SmashgError
 from .data.builtin import open_dataset
 from .data.dataset import save_dataset
-from .evaluation import clip_metrics, recognise
+from .analysis.evaluation import clip_metrics, recognise
 from .features import FeatureSpec
 from .fileio import atomic_write
-from .states import dataset_states, split_holdout
+from .features import dataset_states, split_holdout
 from .synthesis import first_valid, rollout, synthesize
-from .training import ALL, fit_models
+from .dynamics.fitting import ALL, fit_models
 
 
 def parse_args(argv=None):
@@ -224,7 +224,7 @@ def _run(args, bar, out: Path, t_start: float) -> dict:
             z = std.transform(states[dataset.clips.index(clip)])
             t0 = first_valid(z)
             traj = rollout(models[g], z[t0][None], steps=len(z) - 1 - t0)[0]
-            from .states import states_to_keypoints
+            from .features import states_to_keypoints
 
             fake[g] = states_to_keypoints(std.inverse(traj[[0, -1]]), spec)
         figures.append(plots.plot_end_poses(real, fake, out / "end_poses.png"))

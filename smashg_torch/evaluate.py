@@ -89,7 +89,7 @@ def _check_options(model_name: str, params: dict | None, k, recognition: str) ->
     if recognition not in RECOGNITION:
         raise ConfigError(f"unknown recognition {recognition!r}; choose one of {', '.join(RECOGNITION)}")
     from .dynamics import model_class
-    from .evaluation import has_likelihood
+    from .analysis.evaluation import has_likelihood
 
     cls = model_class(model_name)
     try:
@@ -154,7 +154,7 @@ def cross_validate(
     ``spec``: the feature transform for hand clips (default ``FeatureSpec()``; ignored for
     state data). ``trainer`` settings go to every fit; without a ``log_dir``, training logs go to a
     temporary folder removed at the end. ``progress``: a tqdm bar over the folds (shown only
-    on a terminal). ``standardizer``: settings for :func:`~smashg_torch.training.fit_standardizer`.
+    on a terminal). ``standardizer``: settings for :func:`~smashg_torch.dynamics.fitting.fit_standardizer`.
     ``rollouts``: a folder to write the scored rollouts to (see :func:`_rollout_clip`), or None.
     ``validity``: for hand data, the hand validity (:mod:`smashg_torch.analysis.validity`) of
     every scored rollout against its held-out clip, and of the held-out clips themselves.
@@ -166,9 +166,9 @@ def cross_validate(
 
     from tqdm.auto import tqdm
 
-    from .evaluation import clip_metrics, confusion_matrix, end_states, first_frame_rollout, horizon_errors, recognise_by, settling
+    from .analysis.evaluation import clip_metrics, confusion_matrix, end_states, first_frame_rollout, horizon_errors, recognise_by, settling
     from .features import FeatureSpec
-    from .training import fit_models
+    from .dynamics.fitting import fit_models
 
     spec = (spec or FeatureSpec()) if dataset.kind == "hand" else None
     labels = list(dataset.labels)
@@ -275,7 +275,7 @@ def _rollout_clip(model, clip, t0: int, traj: np.ndarray, model_name: str, param
     """The scored rollout of held-out ``clip`` (from its first valid frame ``t0``, as many steps
     as the clip has) as a clip of the dataset format, named and labelled as the held-out clip,
     its provenance naming the fold, the model and the held-out clip."""
-    from .evaluation import rollout_clip
+    from .analysis.evaluation import rollout_clip
 
     return rollout_clip(model, clip, t0, traj, model_name, {
         "command": "smashg_torch.evaluate", "fold": int(fold), "model_params": dict(params or {}),
@@ -393,7 +393,7 @@ def write_report(result: dict, out: str | Path, config_yaml: str | None = None) 
 
 def run(cfg: DictConfig, echo: bool = True) -> dict:
     """Evaluate as ``cfg`` says, write the report to ``cfg.out``; returns the metrics."""
-    from .dynamics.lightning_train import trainer_settings
+    from .dynamics.lightning import trainer_settings
     from .train import check_output_folder
 
     # cheap checks before the data is opened or anything fitted: the output folder, k, the trainer

@@ -39,6 +39,8 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import torch
 
+from .data.dataset import Clip, Dataset
+from .errors import SmashgError
 from .layout import BONES, INDEX_MCP, NUM_BONES, NUM_KEYPOINTS, PINKY_MCP, WRIST
 
 ROTATIONS = ("euler", "6d")
@@ -249,3 +251,54 @@ def _frames(bad: torch.Tensor, limit: int = 8) -> str:
     shown = [i[0] if len(i) == 1 else tuple(i) for i in idx[:limit]]
     more = f" and {len(idx) - limit} more" if len(idx) > limit else ""
     return f"frame{'s' if len(idx) > 1 else ''} {shown}{more}"
+
+
+# --- clips <-> state trajectories: the bridge to the dynamics layer ------------------------------
+# Hand clips become feature trajectories; generic state clips are used as they are (feature
+# extraction off). Invalid (masked) frames become NaN rows.
+def clip_states(clip: Clip, spec: FeatureSpec | None) -> np.ndarray:
+    """(T, D) float64 states of ``clip``; NaN rows where the frame is masked.
+
+    ``spec`` is the feature transform for hand clips; it must be None for state clips.
+    """
+    if clip.kind == "state":
+        out = np.asarray(clip.states, dtype=np.float64).copy()
+        out[~clip.mask] = np.nan
+        return out
+    if spec is None:
+        raise SmashgError(f"{clip.name}: a hand clip needs a feature spec")
+    out = np.full((len(clip), spec.dim), np.nan)
+    try:
+        out[clip.mask] = encode(clip.keypoints[clip.mask], spec)
+    except ValueError as exc:
+        raise SmashgError(f"{clip.name}: {exc}") from None
+    return out
+
+
+def dataset_states(dataset: Dataset, spec: FeatureSpec | None) -> list[np.ndarray]:
+    return [clip_states(c, spec if dataset.kind == "hand" else None) for c in dataset.clips]
+
+
+def states_to_keypoints(states: np.ndarray, spec: FeatureSpec, root: np.ndarray | None = None) -> np.ndarray:
+    """(..., D) feature states -> (..., 21, 3) keypoints (wrist at ``root`` or the origin)."""
+    return decode(states, spec, root=root)
+
+
+def split_holdout(dataset: Dataset, holdout: int) -> tuple[list[int], list[int]]:
+    """Indices of (train, held-out) clips: the last ``holdout`` clips of each label, by name.
+
+    Every label keeps at least one training clip.
+    """
+    if holdout < 0:
+        raise SmashgError(f"holdout must be >= 0, got {holdout}")
+    train, test = [], []
+    for label in dataset.labels:
+        idx = sorted((i for i, c in enumerate(dataset.clips) if c.label == label), key=lambda i: dataset.clips[i].name)
+        if not idx:
+            continue
+        if holdout >= len(idx):
+            raise SmashgError(f"label {label!r} has {len(idx)} clips; cannot hold out {holdout} and still train")
+        cut = len(idx) - holdout
+        train += idx[:cut]
+        test += idx[cut:]
+    return sorted(train), sorted(test)

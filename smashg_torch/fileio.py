@@ -1,8 +1,11 @@
 """Writing files so that a crash or bad input never leaves a half-written one."""
 from __future__ import annotations
 
+import json
 import os
+import shlex
 import shutil
+import sys
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
@@ -75,6 +78,33 @@ def staged_folder(path: str | os.PathLike, replace: Iterable[str] | None = None)
             shutil.rmtree(tmp, ignore_errors=True)
         if old is not None:
             shutil.rmtree(old, ignore_errors=True)
+
+
+def write_json(path: str | os.PathLike, obj, *, allow_nan: bool = True) -> Path:
+    """Write ``obj`` as indented JSON to ``path`` atomically; numpy scalars and arrays and paths
+    are converted. ``allow_nan=False`` refuses NaN/inf (write them as null beforehand)."""
+    text = json.dumps(obj, indent=1, default=_json_default, allow_nan=allow_nan) + "\n"
+    return atomic_write(path, lambda tmp: Path(tmp).write_text(text))
+
+
+def _json_default(x):
+    if isinstance(x, (np.floating, np.integer, np.bool_)):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, Path):
+        return str(x)
+    raise TypeError(f"not JSON-serialisable: {type(x).__name__}")
+
+
+def command_line(module: str, argv=None) -> str:
+    """The command that is running, as a user would type it (recorded in outputs)."""
+    return f"python -m smashg_torch.{module} " + shlex.join(sys.argv[1:] if argv is None else [str(a) for a in argv])
+
+
+def umask() -> int:
+    """The process's file-mode creation mask (read without changing it)."""
+    return _umask()
 
 
 def _umask() -> int:

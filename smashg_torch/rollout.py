@@ -66,11 +66,11 @@ from .dynamics import SOLVERS, GestureModel, check_same_run, load_model, model_c
 from .errors import ConfigError, SmashgError
 from .features import FeatureSpec
 from .fileio import atomic_write
-from .states import clip_states
+from .features import clip_states
 from .synthesis import synthesize
 from .fileio import read_npz
 from .labels import ALL, is_all, resolve_label
-from .states import states_to_keypoints
+from .features import states_to_keypoints
 
 DEFAULT_DATA = "data/builtin"
 DEFAULT_CHECKPOINTS = "checkpoints"

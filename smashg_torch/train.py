@@ -23,13 +23,13 @@ from .cli import fail, user_errors
 from .config import compose, precheck
 from .data.builtin import open_dataset
 from .errors import ConfigError, SmashgError
-from .evaluation import clip_metrics
+from .analysis.evaluation import clip_metrics
 from .features import FeatureSpec
 from .fileio import atomic_write
-from .states import split_holdout
+from .features import split_holdout
 from .labels import ALL, resolve_gestures
 from .paths import checkpoint_folder
-from .training import fit_models
+from .dynamics.fitting import fit_models
 
 
 def _standardizer(cfg: DictConfig) -> dict | None:
@@ -70,7 +70,7 @@ def _check_model_params(name: str, params: dict) -> None:
 def preflight(cfg: DictConfig) -> None:
     """The checks that need no data: the checkpoint folder, the trainer settings, the model's
     parameters (run before the dataset is opened, and by :func:`main` before Hydra makes its run folder)."""
-    from .dynamics.lightning_train import trainer_settings
+    from .dynamics.lightning import trainer_settings
 
     check_output_folder(cfg.checkpoint_dir, "checkpoint_dir")
     trainer_settings(OmegaConf.to_container(cfg.trainer, resolve=True))

@@ -1,7 +1,13 @@
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from smashg_torch.layout import BONES
+
+#: the repository's root folder and the tests' fixture files, wherever a test file sits under tests/
+ROOT = Path(__file__).resolve().parents[1]
+FIXTURES = ROOT / "tests" / "fixtures"
 
 
 def random_hand(rng: np.random.Generator, batch=(), scale=0.08) -> np.ndarray:

@@ -10,7 +10,7 @@ from smashg_torch import compare as compare_cmd
 from smashg_torch import export as export_cmd
 from smashg_torch import rollout as rollout_cmd
 from smashg_torch.data import Clip, Dataset, load_dataset, save_dataset
-from smashg_torch.training import fit_models
+from smashg_torch.dynamics.fitting import fit_models
 
 MAINS = {"rollout": rollout_cmd.main, "compare": compare_cmd.main, "export": export_cmd.main}
 

@@ -74,7 +74,7 @@ def no_motion_errors(root, holdout):
     still on the held-out clips: the current measured frame as the next one, against the clean
     next frame, and the first valid frame as the final pose."""
     from smashg_torch.data import load_dataset
-    from smashg_torch.states import split_holdout
+    from smashg_torch.features import split_holdout
 
     dataset = load_dataset(root)
     rows = {}

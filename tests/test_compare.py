@@ -21,8 +21,8 @@ from smashg_torch.dynamics import DynamicsModel, GestureModel, Standardizer, Vec
 from smashg_torch.errors import SmashgError
 from smashg_torch.features import FeatureSpec
 from smashg_torch.rollout import load_setup, start_states
-from smashg_torch.states import split_holdout
-from smashg_torch.training import fit_models
+from smashg_torch.features import split_holdout
+from smashg_torch.dynamics.fitting import fit_models
 
 ROOT = Path(__file__).resolve().parents[1]
 

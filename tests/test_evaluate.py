@@ -263,8 +263,8 @@ def test_diverged_rollouts_are_written_with_their_frames_masked(tmp_path):
 
 def test_settling_tells_a_motion_that_stops_from_one_that_goes_on():
     from smashg_torch.data.dataset import Clip, Dataset
-    from smashg_torch.evaluation import end_states, settling
-    from smashg_torch.training import fit_models
+    from smashg_torch.analysis.evaluation import end_states, settling
+    from smashg_torch.dynamics.fitting import fit_models
 
     rng = np.random.default_rng(0)
     t = np.arange(30.0)[:, None]

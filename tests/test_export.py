@@ -17,7 +17,7 @@ from smashg_torch.data.synthetic import generate_dataset
 from smashg_torch.dynamics import TrainData, VectorField, integrate
 from smashg_torch.dynamics.krr import KRRDynamics
 from smashg_torch.errors import SmashgError
-from smashg_torch.training import fit_models
+from smashg_torch.dynamics.fitting import fit_models
 
 ROOT = Path(__file__).resolve().parents[1]
 D = 6

@@ -14,9 +14,9 @@ from smashg_torch.data import Clip, Dataset, load_dataset, save_dataset
 from smashg_torch.data.synthetic import write_builtin_dataset
 from smashg_torch.dynamics import MODEL_REGISTRY, DynamicsModel, GestureModel, Standardizer, VectorField, load_model, register
 from smashg_torch.features import FeatureSpec, decode
-from smashg_torch.states import clip_states, split_holdout
+from smashg_torch.features import clip_states, split_holdout
 from smashg_torch.synthesis import rollout, synthesize
-from smashg_torch.training import fit_models
+from smashg_torch.dynamics.fitting import fit_models
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -6,9 +6,9 @@ from sklearn.preprocessing import StandardScaler
 
 from smashg_torch.data.dataset import Clip, Dataset
 from smashg_torch.features import FeatureSpec
-from smashg_torch.states import clip_states
+from smashg_torch.features import clip_states
 from smashg_torch.synthesis import rollout
-from smashg_torch.training import STUDY_STANDARDIZER, fit_models
+from smashg_torch.dynamics.fitting import STUDY_STANDARDIZER, fit_models
 
 
 def study_reference(trajectories, z0_raw, steps):

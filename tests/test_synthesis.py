@@ -5,7 +5,7 @@ from smashg_torch.data import Clip, Dataset, load_dataset, save_dataset
 from smashg_torch.dynamics import Standardizer, transition_pairs
 from smashg_torch.errors import SmashgError
 from smashg_torch.synthesis import rollout, synthesize
-from smashg_torch.training import fit_models
+from smashg_torch.dynamics.fitting import fit_models
 
 
 def state_dataset(rng, n=4, T=25):

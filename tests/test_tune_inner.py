@@ -38,8 +38,8 @@ def tiny_states(n_clips=5, T=25, seed=0) -> Dataset:
 
 
 def test_never_fits_or_scores_outer_clips(tuner, monkeypatch):
-    import smashg_torch.evaluation as evaluation
-    import smashg_torch.training as training
+    import smashg_torch.analysis.evaluation as evaluation
+    import smashg_torch.dynamics.fitting as training
 
     ds = tiny_states()
     fitted, scored = [], []

@@ -41,7 +41,7 @@ across a dropped frame) is predicted in closed form, ``x_hat(t + j) = phi^{-1}(y
 exp(-K j) (phi(x_t) - y*))`` for ``j = 1..k``, and the loss is the mean squared error of those
 predictions (plus ``velocity_weight`` times that of ``f(x_t)`` against the central finite
 difference, where the window has one). Lightning runs it
-(:func:`~smashg_torch.dynamics.lightning_train.train_module`, early stopping on held-out
+(:func:`~smashg_torch.dynamics.lightning.train_module`, early stopping on held-out
 clips). State dimensions that never move in the training clips are held still (``f = 0``
 there, as for the neural ODE); the flow acts on the others.
 """
@@ -193,7 +193,7 @@ class EFlowDynamics(DynamicsModel):
         return EFlowField.from_state(state, self.scale)
 
     def fit(self, data: TrainData) -> "EFlowDynamics":
-        from .lightning_train import trainer_settings, train_module
+        from .lightning import trainer_settings, train_module
         from .node import _datamodule
 
         cfg = trainer_settings(data.trainer)

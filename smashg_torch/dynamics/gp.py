@@ -4,7 +4,7 @@ One independent GP per output feature, batched over the D outputs (``batch_shape
 with a constant mean, an ARD RBF kernel ``ScaleKernel(RBFKernel(ard_num_dims=D))`` and its own
 Gaussian noise. The targets are standardised per output inside the model (so one set of
 initial values and constraints suits every feature); hyperparameters are learned with Adam
-through :func:`~smashg_torch.dynamics.lightning_train.train_module`. The gpytorch models hold
+through :func:`~smashg_torch.dynamics.lightning.train_module`. The gpytorch models hold
 the hyperparameters and give the reference posterior; the objectives are written out in plain
 torch (:func:`exact_neg_mll`, :func:`sparse_neg_elbo`), equal to gpytorch's
 ``ExactMarginalLogLikelihood`` / ``VariationalELBO`` in value and gradient (tested) but 2-3x
@@ -518,7 +518,7 @@ class GPDynamics(DynamicsModel):
             return self._fit(data)
 
     def _fit(self, data: TrainData) -> "GPDynamics":
-        from .lightning_train import TrajectoryDataModule, train_module, trainer_settings
+        from .lightning import TrajectoryDataModule, train_module, trainer_settings
 
         X = np.asarray(data.X, dtype=np.float64)
         R = np.asarray(data.Y, dtype=np.float64) - X

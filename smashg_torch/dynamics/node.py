@@ -5,7 +5,7 @@ Training is multiple shooting on short windows of the real clips: every window
 integrated ``k`` steps of one frame each with the training solver, and the loss is the mean
 squared error over the ``k`` predicted frames. A warm start fits the one-step loss first
 (pairs ``y[t] -> y[t+1]``, one solver step), then the ``k``-step loss; both phases run
-through :func:`~smashg_torch.dynamics.lightning_train.train_module` (early stopping on the
+through :func:`~smashg_torch.dynamics.lightning.train_module` (early stopping on the
 held-out clip, best epoch kept).
 
 Weight decay (the model's own ``weight_decay``, 0.01 by default) is what keeps the field from
@@ -135,7 +135,7 @@ class NODEDynamics(DynamicsModel):
             return MLPField(dim, self.hidden, self.activation, init=True, mask=mask)
 
     def fit(self, data: TrainData) -> "NODEDynamics":
-        from .lightning_train import trainer_settings, train_module
+        from .lightning import trainer_settings, train_module
 
         cfg = trainer_settings(data.trainer)
         if self.weight_decay is not None:
@@ -201,7 +201,7 @@ class NODEDynamics(DynamicsModel):
 def _datamodule(trajs, val, window, cfg, val_clips, dtype):
     """Pairs (window 1) or k-step windows; a held-out clip too short or gappy for one window
     is not a reason to fail, so then training goes on without validation."""
-    from .lightning_train import TrajectoryDataModule
+    from .lightning import TrajectoryDataModule
 
     kind = "pairs" if window == 1 else "windows"
     kw = dict(kind=kind, window=window, batch_size=cfg["batch_size"], dtype=dtype)

@@ -111,7 +111,7 @@ class RFFDynamics(DynamicsModel):
         return self
 
     def _finetune(self, data: TrainData) -> None:
-        from .lightning_train import TrajectoryDataModule, train_module, trainer_settings
+        from .lightning import TrajectoryDataModule, train_module, trainer_settings
 
         cfg = trainer_settings(data.trainer)
         dtype = torch.float32 if str(cfg["precision"]).startswith("32") else torch.float64

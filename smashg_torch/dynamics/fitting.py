@@ -5,14 +5,14 @@ from typing import Iterable
 
 import numpy as np
 
-from .data.dataset import Dataset
-from .dynamics import GestureModel, Standardizer, TrainData, model_class, new_run_id, transition_pairs
-from .errors import ConfigError, SmashgError
-from .features import FeatureSpec
-from .states import dataset_states
+from ..data.dataset import Dataset
+from ..dynamics import GestureModel, Standardizer, TrainData, model_class, new_run_id, transition_pairs
+from ..errors import ConfigError, SmashgError
+from ..features import FeatureSpec
+from ..features import dataset_states
 
 # label matching lives in .labels; re-exported here for older imports
-from .labels import ALL, normalize_label, resolve_gestures, resolve_label  # noqa: E402,F401
+from ..labels import ALL, normalize_label, resolve_gestures, resolve_label  # noqa: E402,F401
 
 
 STANDARDIZER_DEFAULTS = {"per": "shared", "fit_on": "frames", "constant": "fix"}

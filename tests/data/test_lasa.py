@@ -183,7 +183,7 @@ def test_benchmark_runs_on_small_files(source, tmp_path, capsys):
     from importlib import util
     from pathlib import Path
 
-    path = Path(__file__).resolve().parents[1] / "experiments" / "lasa_benchmark.py"
+    path = Path(__file__).resolve().parents[2] / "experiments" / "lasa_benchmark.py"
     spec = util.spec_from_file_location("lasa_benchmark", path)
     bench = util.module_from_spec(spec)
     spec.loader.exec_module(bench)
@@ -210,7 +210,7 @@ def test_leaderboard_reads_a_lasa_folder(source, tmp_path, capsys):
     data = tmp_path / "lasa"
     code, _, err = run_main(main, ["--out", data, "--shapes", "CShape,heee", "--every", "50", "--source", source[0]], capsys)
     assert code == 0, err
-    spec = util.spec_from_file_location("leaderboard", Path(__file__).resolve().parents[1] / "experiments" / "leaderboard.py")
+    spec = util.spec_from_file_location("leaderboard", Path(__file__).resolve().parents[2] / "experiments" / "leaderboard.py")
     board = util.module_from_spec(spec)
     spec.loader.exec_module(board)
     assert board.main(["--models", "krr", "--folds", "2", "--data", str(data), "--out", str(tmp_path / "lb")]) == 0

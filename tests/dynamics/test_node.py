@@ -7,7 +7,7 @@ import torch
 
 from smashg_torch.dynamics import GestureModel, Standardizer, TrainData, integrate, load_model, model_class
 from smashg_torch.dynamics import node as node_module
-from smashg_torch.dynamics.lightning_train import windows
+from smashg_torch.dynamics.lightning import windows
 from smashg_torch.dynamics.node import NODEDynamics
 from smashg_torch.errors import ConfigError, SmashgError
 
@@ -180,15 +180,15 @@ def test_bad_parameters(kw, msg):
 
 
 def test_weight_decay_overrides_the_trainer(rng, monkeypatch):
-    from smashg_torch.dynamics import lightning_train
+    from smashg_torch.dynamics import lightning
 
-    seen, train = [], lightning_train.train_module
+    seen, train = [], lightning.train_module
 
     def spy(module, loss_fn, dm, cfg, name="model"):
         seen.append(cfg["weight_decay"])
         return train(module, loss_fn, dm, cfg, name=name)
 
-    monkeypatch.setattr(lightning_train, "train_module", spy)
+    monkeypatch.setattr(lightning, "train_module", spy)
     data = TrainData.from_trajectories(clips(rng, 3, T=8), trainer={"max_epochs": 1, "weight_decay": 0.5})
     NODEDynamics(hidden=[8], warm_epochs=1, epochs=1).fit(data)
     NODEDynamics(hidden=[8], warm_epochs=1, epochs=1, weight_decay=None).fit(data)

@@ -7,7 +7,7 @@ from smashg_torch.dynamics import Standardizer, load_model
 from smashg_torch.dynamics.base import GestureModel
 from smashg_torch.features import FeatureSpec, encode
 from smashg_torch.synthesis import project_bones, start_noise, synthesize
-from smashg_torch.training import fit_models, fit_standardizer
+from smashg_torch.dynamics.fitting import fit_models, fit_standardizer
 
 #: the three palm-frame components that are zero by construction
 ZERO_BY_CONSTRUCTION = ("index_mcp.y", "index_mcp.z", "pinky_mcp.y")
@@ -50,7 +50,7 @@ def test_noise_and_dynamics_cannot_move_fixed_features(hands):
 def test_span_noise_lies_in_the_span_of_the_gesture(hands):
     ds, models = hands
     m = models["ok"]
-    from smashg_torch.states import clip_states
+    from smashg_torch.features import clip_states
 
     frames = np.concatenate([m.standardizer.transform(clip_states(c, FeatureSpec())) for c in ds.by_label("ok")])
     frames = frames[np.isfinite(frames).all(axis=1)]

@@ -351,7 +351,7 @@ def test_train_command_interrupted_is_error_interrupted_and_status_130(tmp_path)
         "sys.argv = ['smashg_torch.train'] + sys.argv[1:]\n"
         "runpy.run_module('smashg_torch.train', run_name='__main__')\n"
     )
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
     r = subprocess.run([sys.executable, "-c", script, "gesture=a", "model=gp", f"data.path={tmp_path / 'd'}", "data.generate=false",
                         "data.holdout=0", f"checkpoint_dir={tmp_path / 'ck'}", "trainer.progress=false", f"hydra.run.dir={tmp_path / 'h'}"],
                        cwd=tmp_path, capture_output=True, text=True, timeout=300, env={**__import__("os").environ, "PYTHONPATH": str(root)})

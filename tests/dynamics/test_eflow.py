@@ -251,7 +251,7 @@ def test_subspace_mode_fits_high_dimensional_clips(rng):
 def hand_model():
     from smashg_torch.data.synthetic import generate_dataset
     from smashg_torch.features import FeatureSpec
-    from smashg_torch.training import fit_models
+    from smashg_torch.dynamics.fitting import fit_models
 
     ds = generate_dataset(n_clips=5, seed=7, gestures=("paper",))
     model = fit_models(ds, ["paper"], "eflow", {"epochs": 30}, FeatureSpec(), trainer={"progress": False})["paper"]
@@ -261,7 +261,7 @@ def hand_model():
 @pytest.mark.parametrize("delta", [1.0, 2.0])
 def test_hand_gesture_starts_over_three_times_the_range_converge(hand_model, delta):
     from smashg_torch.features import FeatureSpec
-    from smashg_torch.states import clip_states
+    from smashg_torch.features import clip_states
 
     model, ds = hand_model
     z = np.concatenate([model.standardizer.transform(clip_states(c, FeatureSpec())) for c in ds.clips])
@@ -275,7 +275,7 @@ def test_hand_gesture_starts_over_three_times_the_range_converge(hand_model, del
 
 
 def test_hand_rollouts_three_times_as_long_end_among_the_real_end_poses(hand_model):
-    from smashg_torch.evaluation import end_states, settling
+    from smashg_torch.analysis.evaluation import end_states, settling
 
     model, ds = hand_model
     ends = end_states(model, ds.clips)

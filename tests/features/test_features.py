@@ -177,7 +177,7 @@ def test_non_finite_keypoints_are_rejected(rng, bad, fn):
 
 def test_clip_states_still_gives_nan_rows_for_dropped_frames():
     from smashg_torch.data.synthetic import make_clip
-    from smashg_torch.states import clip_states
+    from smashg_torch.features import clip_states
 
     clip = make_clip("ok", np.random.default_rng(0))
     clip.mask[[2, 5]] = False

@@ -7,12 +7,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from .data.dataset import Clip
-from .dynamics import GestureModel
-from .errors import SmashgError
-from .features import FeatureSpec
-from .states import clip_states, states_to_keypoints
-from .synthesis import Synthesis, first_valid, rollout
+from ..data.dataset import Clip
+from ..dynamics import GestureModel
+from ..errors import SmashgError
+from ..features import FeatureSpec
+from ..features import clip_states, states_to_keypoints
+from ..synthesis import Synthesis, first_valid, rollout
 
 
 def dtw_distance(a: np.ndarray, b: np.ndarray) -> float:

@@ -15,7 +15,7 @@ from smashg_torch.paths import check_name, checkpoint_folder, is_safe_name, reso
 
 from conftest import run_main
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 BAD_NAMES = ["../../x", "..", ".", "a/b", "a\\b", "/abs/x", ".hidden", "", "a b", "x" * 129, "a\0b", "ok;rm"]
 GOOD_NAMES = ["BendedLine", "Multi_Models_2", "thumbs_up", "lets_drink", "ok", "Angle", "heee", "ok_000",

@@ -9,11 +9,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .data.dataset import Clip, Dataset
-from .dynamics import GestureModel
-from .errors import SmashgError
-from .features import FeatureSpec
-from .states import clip_states, states_to_keypoints
+from ..data.dataset import Clip, Dataset
+from ..dynamics import GestureModel
+from ..errors import SmashgError
+from ..features import FeatureSpec
+from ..features import clip_states, states_to_keypoints
 
 
 def rollout(model: GestureModel, z0: np.ndarray, steps: int = 30, delta: float = 1.0) -> np.ndarray:
@@ -107,7 +107,7 @@ def start_noise(model: GestureModel, n: int, sigma: float, rng: np.random.Genera
 def project_bones(keypoints: np.ndarray, lengths: np.ndarray) -> np.ndarray:
     """Keep each bone's direction, give it the length in ``lengths``: (N, T, 21, 3) keypoints,
     (N, 20) lengths -> (N, T, 21, 3), wrist unchanged."""
-    from .features import bone_vectors, keypoints_from_bones
+    from ..features import bone_vectors, keypoints_from_bones
 
     b = bone_vectors(keypoints)
     norm = np.linalg.norm(b, axis=-1, keepdims=True)
@@ -160,7 +160,7 @@ def synthesize(
         z0.append(model.standardizer.transform(states[t0]))
         roots.append(clip.keypoints[t0, 0] if clip.keypoints is not None else None)
         if project == "bones":
-            from .analysis.validity import bone_lengths
+            from ..analysis.validity import bone_lengths
 
             lengths.append(bone_lengths(clip.keypoints[t0]))
     span = None
@@ -171,7 +171,7 @@ def synthesize(
     if solver == "map":
         z = rollout(model, z0, steps, delta)
     else:
-        from .dynamics import integrate
+        from ..dynamics import integrate
 
         z = integrate(model.field(), z0, steps, delta, solver, rtol, atol).detach().cpu().numpy()
     raw = model.standardizer.inverse(z)
@@ -180,7 +180,7 @@ def synthesize(
         root = np.stack(roots)[:, None, :] if not spec.include_root else None
         keypoints = states_to_keypoints(raw, spec, root=None if root is None else np.broadcast_to(root, raw.shape[:2] + (3,)))
         if project == "bones":
-            from .features import encode
+            from ..features import encode
 
             keypoints = project_bones(keypoints, np.stack(lengths))
             with np.errstate(all="ignore"):
