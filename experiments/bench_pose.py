@@ -7,7 +7,7 @@ environment has it.
     python experiments/bench_pose.py --frames 200 --device cuda
     python experiments/bench_pose.py --mediapipe-python /tmp/mpvenv/bin/python   # the default
 
-The video: tests/fixtures/handSrc.jpg moved about (``smashg_torch.extract.moving_photo_frames``:
+The video: tests/fixtures/handSrc.jpg moved about (``moving_photo_frames`` of tests/support/videos.py:
 rotation, scale, shift), 640x480. Detection mode runs the palm detector and the landmark network
 on every frame; tracking mode crops each frame from the previous frame's landmarks. MediaPipe
 pins numpy<2 and cannot share the project's environment: it runs in a subprocess of the side
@@ -35,10 +35,12 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.append(str(ROOT / "tests"))  # for support.videos, the tests' synthetic video
 
 from smashg_torch.errors import SmashgError  # noqa: E402
-from smashg_torch.extract import moving_photo_frames, providers_for  # noqa: E402
 from smashg_torch.pose import MediaPipeHands  # noqa: E402
+from smashg_torch.pose.estimator import providers_for  # noqa: E402
+from support.videos import moving_photo_frames  # noqa: E402
 
 PHOTO = ROOT / "tests" / "fixtures" / "handSrc.jpg"
 WARMUP = 3

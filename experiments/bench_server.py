@@ -44,11 +44,13 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.append(str(ROOT / "tests"))  # for support.videos, the tests' synthetic video
 
 from smashg_torch.errors import SmashgError  # noqa: E402
-from smashg_torch.extract import moving_photo_frames, providers_for  # noqa: E402
 from smashg_torch.pose import MediaPipeHands  # noqa: E402
+from smashg_torch.pose.estimator import providers_for  # noqa: E402
 from smashg_torch.pose.remote import ESTIMATE, HEALTH, MAGIC, RemoteError, RemoteHands, pack, parse_address  # noqa: E402
+from support.videos import moving_photo_frames  # noqa: E402
 
 PHOTO = ROOT / "tests" / "fixtures" / "handSrc.jpg"
 

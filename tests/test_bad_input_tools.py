@@ -7,7 +7,7 @@ from conftest import random_hand, run_main
 from smashg_torch.data.dataset import Clip, save_clip
 from smashg_torch.demo import main as demo_main
 from smashg_torch.extract import main as extract_main
-from smashg_torch.extract import write_video
+from support.videos import write_video
 from smashg_torch.ik import main as ik_main
 from smashg_torch.render import main as render_main
 from smashg_torch.serve import main as serve_main

@@ -27,7 +27,7 @@ from typing import Sequence
 import cv2
 import numpy as np
 
-from ..errors import SmashgError
+from ..errors import ConfigError, SmashgError
 from .backend import register_backend
 from .crop import crop_image, crop_to_image, rect_from_landmarks, rect_from_palm
 from .palm import PALM_INPUT_SIZE, PALM_MIDDLE_MCP, PALM_WRIST, PalmDetection, decode_palms, ssd_anchors, weighted_nms
@@ -72,6 +72,20 @@ def default_providers() -> list[str]:
 
     available = ort.get_available_providers()
     return [p for p in ("CUDAExecutionProvider", "CPUExecutionProvider") if p in available]
+
+
+
+def providers_for(device: str) -> list[str]:
+    """onnxruntime providers for ``--device cpu|cuda`` (the commands' and the server's option)."""
+    if device == "cpu":
+        return ["CPUExecutionProvider"]
+    if device == "cuda":
+        import onnxruntime as ort
+
+        if "CUDAExecutionProvider" not in ort.get_available_providers():
+            raise ConfigError("--device cuda: this onnxruntime has no CUDAExecutionProvider (install onnxruntime-gpu)")
+        return ["CUDAExecutionProvider", "CPUExecutionProvider"]
+    raise ConfigError(f"--device must be cpu or cuda, got {device!r}")
 
 
 def load_session(path, providers: Sequence | None = None, num_threads: int | None = None):
@@ -140,8 +154,6 @@ class MediaPipeHands:
         num_threads: int | None = None,
     ):
         if landmark_model not in LANDMARK_MODELS:
-            from ..errors import ConfigError
-
             raise ConfigError(f"landmark_model must be one of {sorted(LANDMARK_MODELS)}, got {landmark_model!r}")
         model_dir = Path(model_dir) if model_dir is not None else MODEL_DIR
         self.palm_model = _Model(model_dir / PALM_MODEL, providers, num_threads)
