@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Speed and accuracy of the batched IK (``smashg_torch.ik``) against the same solver run frame
+"""Speed and accuracy of the batched IK (``smashg_torch.hand_model.ik``) against the same solver run frame
 by frame (the study's way), on targets made by the hand model itself and on the built-in gestures.
 
     python experiments/bench_ik.py                        # 300 frames, CPU
@@ -50,7 +50,8 @@ sys.path.insert(0, str(ROOT))
 from smashg_torch.data.synthetic import generate_dataset  # noqa: E402
 from smashg_torch.hand_model import load_hand_model  # noqa: E402
 from smashg_torch.hand_model.anatomy import limit_violation, pose_to_angles, sample_angles  # noqa: E402
-from smashg_torch.ik import IKSettings, fit_keypoints, poses_to_mesh  # noqa: E402
+from smashg_torch.hand_model.ik import IKSettings, fit_keypoints  # noqa: E402
+from smashg_torch.hand_model.poses import poses_to_mesh  # noqa: E402
 
 
 def smooth_sequence(model, frames: int, rng: np.random.Generator, every: int = 15):

@@ -11,7 +11,7 @@ could be a hand at all, for any trajectory of keypoints ``(T, 21, 3)`` in metres
 - **bone-length change** (``bone_mm``, ``bone_max_mm``): the same for the 20 bone lengths,
   mean and largest.
 - **joint limits** (``limit_deg``, ``limit_frames``): the hand mesh fitted by the batched IK
-  (:func:`smashg_torch.ik.fit_keypoints`) with a soft joint-limit penalty, so that it
+  (:func:`smashg_torch.hand_model.ik.fit_keypoints`) with a soft joint-limit penalty, so that it
   follows the keypoints: how far its angles lie outside the anatomical limits -- the
   mean violation in degrees, the share of frames beyond them by more than
   :data:`LIMIT_TOL_DEG`, and ``ik_mm``, how far the fitted hand stays from the keypoints.
@@ -99,7 +99,7 @@ def joint_limits(kp: np.ndarray, hand="builtin") -> tuple[float, float, float]:
     :data:`LIMIT_TOL_DEG`, mean distance of the fitted keypoints from the targets in mm)."""
     import warnings
 
-    from ..ik import IKSettings, fit_keypoints
+    from ..hand_model.ik import IKSettings, fit_keypoints
 
     kp = _valid(kp)
     nan = float("nan")

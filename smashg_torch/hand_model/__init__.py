@@ -1,4 +1,8 @@
-"""Skinned hand models with MANO's 16-joint tree and 5 fingertip vertices.
+"""Skinned hand models with MANO's 16-joint tree and 5 fingertip vertices, and the fit of them to keypoints.
+
+In: hand keypoints ``(T, 21, 3)`` (a clip, a dataset folder's clip, a rollout's trajectory:
+:mod:`.inputs` reads any of them), a model name and, for MANO, the user's model files.
+Out: fitted poses (the POSES arrays and file, :mod:`.poses`), meshes and keypoints posed by a model.
 
 - ``builtin`` (default): an open hand mesh generated in code (:mod:`.builtin`), a LEFT hand in
   the camera convention of the synthetic generator; no licence needed.
@@ -7,7 +11,8 @@
 Both are :class:`HandModel` modules: ``model(global_orient (B, 3), hand_pose (B, 45), betas (B, 10),
 scale (B,), transl (B, 3)) -> (vertices (B, V, 3), keypoints (B, 21, 3))``, metres, keypoints in
 the canonical layout of :mod:`smashg_torch.layout`. The geometry lives in pure functions
-(:mod:`.lbs`); joint axes and limits in :mod:`.anatomy`.
+(:mod:`.lbs`); joint axes and limits in :mod:`.anatomy`; the batched inverse kinematics in
+:mod:`.ik` (imported on demand: ``from smashg_torch.hand_model.ik import fit_keypoints``).
 """
 from __future__ import annotations
 

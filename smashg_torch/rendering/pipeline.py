@@ -1,7 +1,7 @@
 """From keypoints or fitted poses to a video: fit (inverse kinematics), render, write.
 
 - :func:`render_sequence`: meshes (and the input keypoints) already at hand -> outputs;
-- :func:`render_poses_video`: a POSES dict (``smashg_torch.ik``) -> outputs;
+- :func:`render_poses_video`: a POSES dict (:mod:`smashg_torch.hand_model.poses`) -> outputs;
 - :func:`render_clip_video`: keypoints ``(T, 21, 3)`` + mask -> fit -> outputs (what the demo
   calls for one real and one synthesised clip per gesture).
 """
@@ -31,6 +31,7 @@ class RenderResult:
     render_seconds: float
     frame_size: tuple[int, int] = (0, 0)
     fit_seconds: float = 0.0
+    fps: float = 0.0
     notes: list[str] = field(default_factory=list)
 
     @property
@@ -134,28 +135,22 @@ def render_sequence(vertices=None, faces=None, keypoints=None, mask=None, *, fit
                 put_label(frame, f"{title + '  ' if title else ''}{t + 1}/{n}", where="bottom-left")
                 out.write(frame)
         seconds = time.perf_counter() - t0
-        return RenderResult(out.outputs, n, renderer.backend, size, seconds, frame_size=out.size, notes=list(renderer.notes))
+        return RenderResult(out.outputs, n, renderer.backend, size, seconds, frame_size=out.size, fps=fps,
+                            notes=list(renderer.notes))
     finally:
         if own:
             renderer.close()
-
-
-def _ik():
-    try:
-        from .. import ik
-    except ImportError as exc:
-        raise RenderError(f"fitting needs smashg_torch.ik, which cannot be imported ({exc})") from None
-    return ik
 
 
 def poses_mesh(poses: dict, device: str = "cpu", hand=None, mano_dir=None):
     """(vertices (T, V, 3), faces (F, 3), keypoints (T, 21, 3)) of a POSES dict, as numpy.
     ``hand``: the model to pose (default: the one named in the poses' meta, its MANO files
     looked for in ``mano_dir`` if given, else where the fit found them)."""
-    ik = _ik()
+    from ..hand_model import poses as poses_file  # torch, only when there is a mesh to make
+
     if hand is None and mano_dir is not None:
-        hand = ik.model_for_poses(poses, device, mano_dir=mano_dir)
-    vertices, faces, keypoints = ik.poses_to_mesh(poses, device, hand=hand) if hand is not None else ik.poses_to_mesh(poses, device)
+        hand = poses_file.model_for_poses(poses, device, mano_dir=mano_dir)
+    vertices, faces, keypoints = poses_file.poses_to_mesh(poses, device, hand=hand)
     return tuple(np.asarray(x.detach().cpu().numpy() if hasattr(x, "detach") else x) for x in (vertices, faces, keypoints))
 
 
@@ -174,11 +169,13 @@ def render_poses_video(poses: dict, mp4=None, *, input_keypoints=None, mask=None
 
 def fit_clip(keypoints, mask, hand="builtin", mano_dir=None, side: str = "left", **fit_kwargs) -> dict:
     """Fit the hand model (a name, ``builtin`` | ``mano``, or a loaded ``HandModel``) to
-    keypoints ``(T, 21, 3)`` with ``mask`` ``(T,)`` -> POSES dict (``smashg_torch.ik``)."""
+    keypoints ``(T, 21, 3)`` with ``mask`` ``(T,)`` -> POSES dict (:func:`smashg_torch.hand_model.ik.fit_keypoints`)."""
     keypoints = np.asarray(keypoints, dtype=np.float64)
     if keypoints.ndim != 3 or keypoints.shape[1:] != (NUM_KEYPOINTS, 3):
         raise RenderError(f"keypoints must have shape (T, 21, 3), got {keypoints.shape}")
-    return _ik().fit_keypoints(keypoints, np.asarray(mask, dtype=bool), hand=hand, mano_dir=mano_dir, side=side, **fit_kwargs)
+    from ..hand_model import ik  # torch, only when there is something to fit
+
+    return ik.fit_keypoints(keypoints, np.asarray(mask, dtype=bool), hand=hand, mano_dir=mano_dir, side=side, **fit_kwargs)
 
 
 def render_clip_video(keypoints, mask, out_path=None, *, gif=None, frames_dir=None, fps: float = 15.0,
@@ -193,7 +190,7 @@ def render_clip_video(keypoints, mask, out_path=None, *, gif=None, frames_dir=No
     ``hand``: ``builtin`` | ``mano`` (with ``mano_dir``) or a loaded ``HandModel``; ``side``:
     ``left`` | ``right`` (a clip's handedness). Pass one ``renderer`` (a :class:`MeshRenderer`)
     and one loaded ``hand`` to render many clips without creating a GL context or loading the
-    model for each. ``fit_kwargs`` go to ``smashg_torch.ik.fit_keypoints`` (``iters``, ``log``, ...).
+    model for each. ``fit_kwargs`` go to :func:`smashg_torch.hand_model.ik.fit_keypoints` (``iters``, ``log``, ...).
     """
     check_outputs(out_path, gif, frames_dir)
     size = check_size(size)
