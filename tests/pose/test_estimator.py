@@ -2,11 +2,11 @@
 pipeline against MediaPipe 0.10.21's own output on a real photo."""
 import json
 import math
-from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
+from conftest import FIXTURES
 
 from smashg_torch.errors import ConfigError
 from smashg_torch.pose import (
@@ -17,7 +17,6 @@ from smashg_torch.pose.backend import BACKEND_REGISTRY
 from smashg_torch.pose.crop import crop_image, crop_to_image, image_to_crop, rect_from_landmarks, rect_from_palm
 from smashg_torch.pose.palm import decode_palms, ssd_anchors, weighted_nms
 
-FIXTURES = Path(__file__).parent / "fixtures"
 PHOTO = FIXTURES / "handSrc.jpg"
 REFERENCE = FIXTURES / "handSrc_mediapipe.json"
 

@@ -1,22 +1,26 @@
-"""Video/images -> dataset (smashg_torch.extract) and the one-euro filter, on videos made here
-from the real photo tests/fixtures/handSrc.jpg moved about."""
+"""Video/images -> dataset through the command (python -m smashg_torch.extract, its main() and a
+subprocess), on videos made here from the real photo tests/fixtures/handSrc.jpg moved about; the
+library's own tests: tests/pose/test_extract.py and test_filters.py."""
 import json
 import os
 import subprocess
 import sys
-from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
+from conftest import FIXTURES, ROOT
+from support.datasets import assert_intact, small_dataset
+from support.videos import moving_photo_frames, moving_photo_transforms, write_video
 
 from smashg_torch.data import load_dataset
-from smashg_torch.extract import main, moving_photo_frames, moving_photo_transforms, write_video
-from smashg_torch.pose.filters import OneEuroFilter, filter_segments, jitter, runs
+from smashg_torch.extract import main
+from smashg_torch.pose.extract import write_dataset
+from smashg_torch.pose.filters import jitter
+from smashg_torch.pose.server import ServerThread
 
-ROOT = Path(__file__).resolve().parents[1]
-PHOTO = ROOT / "tests" / "fixtures" / "handSrc.jpg"
-REFERENCE = ROOT / "tests" / "fixtures" / "handSrc_mediapipe.json"
+PHOTO = FIXTURES / "handSrc.jpg"
+REFERENCE = FIXTURES / "handSrc_mediapipe.json"
 N_FRAMES = 48
 SHORT_GAP = (10, 12)  # black frames 10, 11: interpolated with --max-gap 3
 LONG_GAP = (25, 32)  # black frames 25..31: longer than --max-gap 3
@@ -169,36 +173,6 @@ def test_right_hand_is_mirrored_into_the_left_convention(videos, moving_clip, tm
     assert c.handedness == "right" and not c.provenance["mirrored"]
 
 
-def test_one_euro_filter_reduces_jitter_and_passes_a_constant():
-    rng = np.random.default_rng(0)
-    t = np.arange(300) / 30.0
-    truth = np.stack([0.05 * np.sin(2 * np.pi * 0.5 * t), 0.02 * np.cos(2 * np.pi * 0.3 * t)], axis=1)
-    noisy = truth + rng.normal(0, 0.003, truth.shape)
-    smooth = OneEuroFilter().filter_sequence(noisy, t)  # defaults: for metres
-    # moving (up to 16 cm/s): jitter more than halved, and closer to the truth despite the lag
-    assert jitter(smooth) < 0.5 * jitter(noisy), (jitter(smooth), jitter(noisy))
-    assert np.sqrt(np.mean((smooth - truth) ** 2)) < 0.95 * np.sqrt(np.mean((noisy - truth) ** 2))
-    # at rest the cut-off stays low: the jitter is cut about five-fold
-    still = 0.1 + rng.normal(0, 0.003, (300, 21, 3))
-    assert jitter(OneEuroFilter().filter_sequence(still, t)) < 0.3 * jitter(still)
-    const = np.full((50, 21, 3), 0.123)
-    assert np.array_equal(OneEuroFilter(freq=30).filter_sequence(const), const)
-    # a step is followed: after half a second the filter is within 5 % of the new value
-    step = np.r_[np.zeros(15), np.ones(30)]
-    out = OneEuroFilter(freq=30).filter_sequence(step)
-    assert out[14] == 0 and 0 < out[15] < 1 and abs(out[-1] - 1) < 0.05
-    # segments restart after an invalid frame; invalid frames come back unchanged
-    valid = np.ones(len(noisy), bool)
-    valid[100:105] = False
-    seg = filter_segments(noisy, valid, t)
-    assert np.array_equal(seg[100:105], noisy[100:105]) and np.array_equal(seg[105], noisy[105])
-    assert runs(valid) == [(0, 100), (105, 300)]
-    with pytest.raises(ValueError):
-        OneEuroFilter(min_cutoff=0)
-    with pytest.raises(ValueError):
-        OneEuroFilter()(np.zeros(3))  # neither a time stamp nor a frequency
-
-
 def test_extract_with_filter_is_smoother(videos, tmp_path):
     extract(videos["moving"], "--out", tmp_path / "raw", "--label", "ok", "--backend", "mediapipe-lite")
     extract(videos["moving"], "--out", tmp_path / "smooth", "--label", "ok", "--backend", "mediapipe-lite", "--filter", "one-euro")
@@ -263,75 +237,13 @@ def test_command_line_bad_input_and_refused_server(videos, tmp_path):
 # --------------------------------------------------------------------------- --overwrite never leaves a torn dataset
 
 
-def _small_dataset(label, n=2, seed=0):
-    from smashg_torch.data import Clip, Dataset
-
-    rng = np.random.default_rng(seed)
-    clips = [Clip(f"{label}{i}", label, np.ones(5, bool), states=rng.normal(size=(5, 3)), handedness="unknown") for i in range(n)]
-    return Dataset(clips, [label])
-
-
-def _intact(path, label):
-    ds = load_dataset(path)
-    assert sorted(c.name for c in ds.clips) == [f"{label}0", f"{label}1"]
-    return ds
-
-
-@pytest.mark.parametrize("step", ["new in", "old aside"])
-def test_overwrite_interrupted_at_a_rename_keeps_the_old_dataset(tmp_path, monkeypatch, step):
-    import smashg_torch.extract as extract_mod
-
-    out = tmp_path / "ds"
-    extract_mod.write_dataset(_small_dataset("old"), out)
-    real, fired = os.replace, []
-
-    def replace(src, dst):  # the interrupt comes once, at this rename
-        src, dst = Path(src), Path(dst)
-        if not fired and ((step == "new in" and dst == out) or (step == "old aside" and src == out)):
-            fired.append(1)
-            raise KeyboardInterrupt
-        return real(src, dst)
-
-    monkeypatch.setattr(os, "replace", replace)
-    with pytest.raises(KeyboardInterrupt):
-        extract_mod.write_dataset(_small_dataset("new"), out)
-    monkeypatch.undo()
-    assert fired
-    _intact(out, "old")
-    assert [p.name for p in tmp_path.iterdir()] == ["ds"]  # no temporary or set-aside folder left
-
-
-def test_overwrite_interrupted_while_removing_the_old_one_has_the_new_dataset_whole(tmp_path, monkeypatch):
-    import shutil
-
-    import smashg_torch.extract as extract_mod
-
-    out = tmp_path / "ds"
-    extract_mod.write_dataset(_small_dataset("old"), out)
-
-    real_rmtree = shutil.rmtree
-
-    def rmtree(path, *a, **k):  # the interrupt comes while the set-aside old dataset is removed
-        if Path(path).name.startswith(".ds.old-"):
-            raise KeyboardInterrupt
-        return real_rmtree(path, *a, **k)
-
-    monkeypatch.setattr(shutil, "rmtree", rmtree)
-    with pytest.raises(KeyboardInterrupt):
-        extract_mod.write_dataset(_small_dataset("new"), out)
-    monkeypatch.undo()
-    _intact(out, "new")  # the manifest names exactly the clips that are there
-
-
 def test_overwrite_through_the_command_replaces_the_dataset(videos, tmp_path, capsys):
     out = tmp_path / "ds"
-    from smashg_torch.extract import write_dataset
-
-    write_dataset(_small_dataset("old"), out)
+    write_dataset(small_dataset("old"), out)
     with pytest.raises(SystemExit) as exc:  # without --overwrite it is refused
         extract(videos["moving"], "--out", out, "--label", "ok")
     assert exc.value.code == 2
-    _intact(out, "old")
+    assert_intact(out, "old")
     extract(videos["moving"], "--out", out, "--label", "ok", "--overwrite")
     ds = load_dataset(out)
     assert [c.label for c in ds.clips] == ["ok"] and [p.name for p in tmp_path.iterdir()] == ["ds"]
@@ -339,3 +251,22 @@ def test_overwrite_through_the_command_replaces_the_dataset(videos, tmp_path, ca
     with pytest.raises(SystemExit):
         extract(videos["moving"], "--out", tmp_path / "file", "--label", "ok", "--overwrite")
     assert "not a folder" in capsys.readouterr().err and (tmp_path / "file").read_text() == "x"
+
+
+# --- --backend remote: a pose server in this process -------------------------------------------------------
+@pytest.fixture(scope="module")
+def pose_server():
+    with ServerThread(workers=2, threads=1, read_timeout=1.5, max_in_flight=8) as srv:
+        yield srv
+
+
+def test_extract_through_the_server(pose_server, tmp_path):
+    video = write_video(tmp_path / "v.mp4", moving_photo_frames(cv2.imread(str(PHOTO)), 12))
+    main([str(video), "--out", str(tmp_path / "remote"), "--label", "ok", "--backend", "remote", "--server", pose_server.server])
+    main([str(video), "--out", str(tmp_path / "local"), "--label", "ok"])
+    (r,) = load_dataset(tmp_path / "remote").clips
+    (l,) = load_dataset(tmp_path / "local").clips
+    assert r.provenance["backend"] == "remote" and r.provenance["server"] == pose_server.server
+    assert len(r) == len(l) == 12 and r.mask.all()
+    # JPEG on the wire (quality 95): close to the local result, not equal
+    assert np.linalg.norm(r.keypoints - l.keypoints, axis=-1).mean() < 0.005

@@ -1,33 +1,27 @@
-"""The pose server (smashg_torch.serve) and its client backend (smashg_torch.pose.remote), over
+"""The pose server (smashg_torch.pose.server) and its client backend (smashg_torch.pose.remote), over
 loopback on ephemeral ports: answers equal to the local backend, pipelining from several
-clients, bad clients dropped while the others are served, the token, health, the command line."""
+clients, bad clients dropped while the others are served, the token, health (the command line:
+tests/commands/test_serve_command.py)."""
 import json
 import os
-import select
 import socket
 import struct
-import subprocess
-import sys
 import threading
 import time
-from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
-from conftest import read_message
+from conftest import FIXTURES, read_message
+from support.videos import moving_photo_frames
 
-from smashg_torch.data import load_dataset
 from smashg_torch.errors import ConfigError
-from smashg_torch.extract import main as extract_main
-from smashg_torch.extract import moving_photo_frames, write_video
 from smashg_torch.pose import MediaPipeHands, create_backend
 from smashg_torch.pose.remote import (AUTH, ERROR, ESTIMATE, FLAG_CLOSE, HEADER, HEALTH, HEALTH_REPLY, MAGIC, RESULT,
                                       RemoteError, RemoteHands, encode_image, image_dimensions, pack, parse_address)
-from smashg_torch.serve import ServerThread
+from smashg_torch.pose.server import ServerThread
 
-ROOT = Path(__file__).resolve().parents[1]
-PHOTO = ROOT / "tests" / "fixtures" / "handSrc.jpg"
+PHOTO = FIXTURES / "handSrc.jpg"
 READ_TIMEOUT = 1.5
 
 
@@ -261,41 +255,3 @@ def test_helpers_and_registry():
             s.bind(("127.0.0.1", 0))
             port = s.getsockname()[1]
         create_backend("remote", server=f"127.0.0.1:{port}")
-
-
-def test_extract_through_the_server(server, tmp_path):
-    video = write_video(tmp_path / "v.mp4", moving_photo_frames(cv2.imread(str(PHOTO)), 12))
-    extract_main([str(video), "--out", str(tmp_path / "remote"), "--label", "ok", "--backend", "remote", "--server", server.server])
-    extract_main([str(video), "--out", str(tmp_path / "local"), "--label", "ok"])
-    (r,) = load_dataset(tmp_path / "remote").clips
-    (l,) = load_dataset(tmp_path / "local").clips
-    assert r.provenance["backend"] == "remote" and r.provenance["server"] == server.server
-    assert len(r) == len(l) == 12 and r.mask.all()
-    # JPEG on the wire (quality 95): close to the local result, not equal
-    assert np.linalg.norm(r.keypoints - l.keypoints, axis=-1).mean() < 0.005
-
-
-def test_command_line_server(frames, local):
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    bad = subprocess.run([sys.executable, "-m", "smashg_torch.serve", "--workers", "0"], env=env, capture_output=True,
-                         text=True, timeout=60)
-    assert bad.returncode == 2 and "--workers must be a positive integer" in bad.stderr
-    assert bad.stderr.strip().count("\n") == 0
-    proc = subprocess.Popen([sys.executable, "-m", "smashg_torch.serve", "--port", "0", "--workers", "1", "--model", "lite",
-                             "--quiet"], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        ready, _, _ = select.select([proc.stdout], [], [], 60)
-        line = proc.stdout.readline() if ready else ""  # "listening on 127.0.0.1:PORT ..."
-        assert line.startswith("listening on 127.0.0.1:"), (line, proc.stderr.read() if proc.poll() is not None else "")
-        address = line.split()[2]
-        with RemoteHands(address) as c:
-            assert c.health()["model"] == "lite"
-            assert c.estimate(frames[0]) is not None
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
-    assert proc.returncode == 0, proc.stderr.read()

@@ -1,4 +1,4 @@
-"""The pose server (smashg_torch.serve) against hostile clients, written from the wire format in
+"""The pose server (smashg_torch.pose.server) against hostile clients, written from the wire format in
 smashg_torch.pose.remote: cheap refusal of hostile images, deadlines for reading and writing, the
 per-address cap with eviction of unauthenticated and idle connections, the global byte budget,
 cancelled work of vanished clients, and one combined attack during which good clients are served."""
@@ -9,20 +9,18 @@ import struct
 import threading
 import time
 import zlib
-from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
-from conftest import read_message
+from conftest import FIXTURES, read_message
 
 from smashg_torch.pose.remote import (AUTH, ERROR, ESTIMATE, FLAG_CLOSE, HEADER, HEALTH, HEALTH_REPLY, MAGIC, RESULT,
                                       RemoteError, RemoteHands, image_dimensions, pack)
 from smashg_torch.errors import ConfigError
-from smashg_torch.serve import PoseServer, ServerThread
+from smashg_torch.pose.server import PoseServer, ServerThread
 
-ROOT = Path(__file__).resolve().parents[1]
-PHOTO_BYTES = (ROOT / "tests" / "fixtures" / "handSrc.jpg").read_bytes()
+PHOTO_BYTES = (FIXTURES / "handSrc.jpg").read_bytes()
 MB = 1024 * 1024
 
 
@@ -421,7 +419,7 @@ def test_good_clients_are_served_under_attack():
 def test_log_rate_limit_counts_and_summarises_repeats():
     import logging
 
-    from smashg_torch.serve import LogRateLimit
+    from smashg_torch.pose.server import LogRateLimit
 
     now = [0.0]
     limit = LogRateLimit(burst=3, window=10.0, clock=lambda: now[0])
