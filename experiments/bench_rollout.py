@@ -11,7 +11,7 @@ study's map (delta = 1) with:
     ``--starts`` it is timed on that many starts and scaled linearly, which the table says;
 (b) the batched numpy map, :func:`smashg_torch.synthesis.rollout`;
 (c) batched torch :func:`~smashg_torch.dynamics.integrate`, Euler and RK4, float64 and float32;
-(d) onnxruntime (CPU): the exported field stepped from numpy (:func:`~smashg_torch.export.onnx_rollout`),
+(d) onnxruntime (CPU): the exported field stepped from numpy (:func:`~smashg_torch.dynamics.onnx.onnx_rollout`),
     Euler and RK4, and a whole unrolled Euler rollout graph.
 
 Threads: ``--threads`` (default 1) for torch, onnxruntime and BLAS alike; on a shared 2-vCPU
@@ -36,7 +36,7 @@ from sklearn.kernel_ridge import KernelRidge
 
 from smashg_torch.data.synthetic import generate_dataset
 from smashg_torch.dynamics import integrate
-from smashg_torch.export import OnnxField, export_field, export_rollout, onnx_rollout
+from smashg_torch.dynamics.onnx import OnnxField, export_field, export_rollout, onnx_rollout
 from smashg_torch.features import clip_states
 from smashg_torch.features import FeatureSpec
 from smashg_torch.synthesis import first_valid, rollout

@@ -80,6 +80,32 @@ def staged_folder(path: str | os.PathLike, replace: Iterable[str] | None = None)
             shutil.rmtree(old, ignore_errors=True)
 
 
+def check_out(out: str | os.PathLike, marker: str) -> None:
+    """Refuse to replace ``out`` unless it is absent, empty, or an earlier output of the same
+    command (it holds the file ``marker``, e.g. ``rollout.json``)."""
+    out = Path(out)
+    if out.exists():
+        if not out.is_dir():
+            raise SmashgError(f"{out}: exists and is not a folder")
+        if any(out.iterdir()) and not (out / marker).is_file():
+            raise SmashgError(f"{out}: exists and is not an earlier output (no {marker}); refusing to replace it, give another --out")
+
+
+@contextmanager
+def staged_output(out: str | os.PathLike, marker: str) -> Iterator[Path]:
+    """A command's output folder, written whole: :func:`check_out`, then :func:`staged_folder`
+    (the block fills a temporary sibling, swapped in as ``out`` on success, removed on any
+    failure, so ``out`` is never half-written). A file-system error becomes a
+    :class:`SmashgError` "cannot write OUT: ..."."""
+    out = Path(out)
+    check_out(out, marker)
+    try:
+        with staged_folder(out) as tmp:
+            yield tmp
+    except OSError as exc:
+        raise SmashgError(f"cannot write {out}: {exc}") from None
+
+
 def write_json(path: str | os.PathLike, obj, *, allow_nan: bool = True) -> Path:
     """Write ``obj`` as indented JSON to ``path`` atomically; numpy scalars and arrays and paths
     are converted. ``allow_nan=False`` refuses NaN/inf (write them as null beforehand)."""

@@ -64,3 +64,37 @@ def read_message(s):
     assert magic == MAGIC
     body = exactly(length) if length else b""
     return msg_type, flags, rid, json.loads(body) if body else {}
+
+
+@pytest.fixture(scope="session")
+def small_krr(tmp_path_factory):
+    """A folder with small hand data and a trained krr model for 'ok', shared by the rollout and
+    compare tests (a test module may add folders of its own beside these, never change them):
+
+    - ``hand/``: the built-in generator's data, 3 clips per gesture (seed 1); ``ckpt/ok/krr/``:
+      kernel ridge on it (the last clip of each gesture held out);
+    - ``ckpt_6d/ok/krr/``: the same model with a feature configuration (6d: 66 values) that does
+      not match its dimension (63);
+    - ``states/``: 4-D state trajectories, 3 clips each of 'ok' and 'other'; ``ckpt_state/ok/krr/``:
+      kernel ridge on them.
+    """
+    from smashg_torch.data import Clip, Dataset, load_dataset, save_dataset
+    from smashg_torch.data.synthetic import write_builtin_dataset
+    from smashg_torch.dynamics import GestureModel
+    from smashg_torch.dynamics.fitting import fit_models
+    from smashg_torch.features import FeatureSpec, split_holdout
+
+    base = tmp_path_factory.mktemp("small_krr")
+    write_builtin_dataset(base / "hand", n_clips=3, seed=1)
+    ds = load_dataset(base / "hand")
+    train_idx, _ = split_holdout(ds, 1)
+    model = fit_models(ds, ["ok"], "krr", spec=FeatureSpec(), train_idx=train_idx)["ok"]
+    model.save(base / "ckpt" / "ok" / "krr")
+    bad = GestureModel(model.dynamics, model.standardizer, "ok", {"rotation": "6d", "include_root": False}, dict(model.info))
+    bad.save(base / "ckpt_6d" / "ok" / "krr")
+    rng = np.random.default_rng(0)
+    clips = [Clip(f"{label}{i}", label, np.ones(20, bool), states=np.cumsum(0.3 * rng.normal(size=(20, 4)), axis=0),
+                  handedness="unknown") for label in ("ok", "other") for i in range(3)]
+    save_dataset(Dataset(clips, ["ok", "other"]), base / "states")
+    fit_models(load_dataset(base / "states"), ["ok"], "krr", spec=None)["ok"].save(base / "ckpt_state" / "ok" / "krr")
+    return base

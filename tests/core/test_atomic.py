@@ -13,6 +13,7 @@ from smashg_torch.config import compose
 from smashg_torch.data import Clip, Dataset, save_dataset
 from smashg_torch.dynamics import check_same_run, load_model
 from smashg_torch.errors import SmashgError
+from smashg_torch.fileio import staged_output
 
 
 def state_dataset(root, labels=("ok", "other"), n=3, T=15, D=3, seed=0):
@@ -152,7 +153,7 @@ def test_rollout_output_interrupted_between_the_renames_keeps_the_earlier_output
 
     monkeypatch.setattr(os, "replace", replace)
     with pytest.raises(KeyboardInterrupt):
-        with rollout_cmd.staged_output(out, "rollout.json") as tmp:
+        with staged_output(out, "rollout.json") as tmp:
             (tmp / "rollout.json").write_text('{"new": 1}')
     monkeypatch.undo()
     assert fired and (out / "rollout.json").read_text() == "{}" and siblings(tmp_path) == ["r"]

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from smashg_torch import export as ex
+from smashg_torch.dynamics import onnx as ex
 from smashg_torch.dynamics import GestureModel, Standardizer, TrainData, integrate, load_model, model_class
 from smashg_torch.dynamics import eflow as eflow_module
 from smashg_torch.dynamics.eflow import EFlowDynamics, EFlowField

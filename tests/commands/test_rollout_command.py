@@ -3,22 +3,19 @@ import json
 import os
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
+from conftest import ROOT
 from conftest import run_main as run_in_process
 import pytest
 
 from smashg_torch import rollout as rollout_cmd
 from smashg_torch.data import Clip, Dataset, load_dataset, save_dataset
-from smashg_torch.data.synthetic import write_builtin_dataset
 from smashg_torch.dynamics import MODEL_REGISTRY, DynamicsModel, GestureModel, Standardizer, VectorField, load_model, register
 from smashg_torch.features import FeatureSpec, decode
 from smashg_torch.features import clip_states, split_holdout
 from smashg_torch.synthesis import rollout, synthesize
 from smashg_torch.dynamics.fitting import fit_models
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def state_dataset(root, D=4, labels=("ok", "other"), clip_labels=None, seed=0):
@@ -33,24 +30,14 @@ def state_dataset(root, D=4, labels=("ok", "other"), clip_labels=None, seed=0):
 
 
 @pytest.fixture(scope="module")
-def env(tmp_path_factory):
-    """Small hand data with a krr model for 'ok', a state dataset with its model, and broken checkpoints."""
-    base = tmp_path_factory.mktemp("rollout")
-    hand = base / "hand"
-    write_builtin_dataset(hand, n_clips=3, seed=1)
-    ds = load_dataset(hand)
-    train_idx, _ = split_holdout(ds, 1)
-    model = fit_models(ds, ["ok"], "krr", spec=FeatureSpec(), train_idx=train_idx)["ok"]
-    model.save(base / "ckpt" / "ok" / "krr")
-    # a checkpoint whose feature configuration (6d: 66 values) does not match its dimension (63)
-    bad = GestureModel(model.dynamics, model.standardizer, "ok", {"rotation": "6d", "include_root": False}, dict(model.info))
-    bad.save(base / "ckpt_6d" / "ok" / "krr")
+def env(small_krr):
+    """``small_krr`` (hand data with a krr model for 'ok', a checkpoint with a mismatched feature
+    configuration, a state dataset with its model), plus more broken checkpoints and data."""
+    base = small_krr
+    model = load_model(base / "ckpt" / "ok" / "krr")
     # start clips that are not in the dataset: the gesture's clips are used instead
     other = GestureModel(model.dynamics, model.standardizer, "ok", model.feature_spec, dict(model.info, train_clips=["elsewhere"]))
     other.save(base / "ckpt_other" / "ok" / "krr")
-    states = state_dataset(base / "states")
-    smodel = fit_models(load_dataset(states), ["ok"], "krr", spec=None)["ok"]
-    smodel.save(base / "ckpt_state" / "ok" / "krr")
     state_dataset(base / "states5", D=5)
     state_dataset(base / "states_no_ok", clip_labels=["other"])
     return base
