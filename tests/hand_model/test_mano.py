@@ -1,7 +1,7 @@
 """A MANO .pkl is untrusted input: loading one may build numpy arrays, scipy.sparse.csc_matrix
 and chumpy stand-ins, and nothing may run. Each payload here would create a marker file if any
-code in it ran; loading gives one clear error naming what was refused, the ik command exits 2
-with one ``error:`` line, and the marker never appears."""
+code in it ran; loading gives one clear error naming what was refused and the marker never
+appears (the ik command given such a file: tests/commands/test_ik_command.py)."""
 import builtins
 import os
 import re
@@ -15,11 +15,9 @@ from numpy.testing._private.utils import runstring
 
 from smashg_torch.hand_model import HandModelError, load_hand_model
 from smashg_torch.hand_model.mano import read_mano_pkl
-from smashg_torch.ik import main as ik_main
 
 sys.path.insert(0, str(Path(__file__).parent))
-from test_hand_model import write_fake_mano  # noqa: E402
-from test_ik import clip_file, hand  # noqa: E402,F401  (fixtures)
+from test_hand_models import write_fake_mano  # noqa: E402
 
 
 class _Call:
@@ -69,19 +67,6 @@ def test_malicious_pkl_is_refused_and_runs_nothing(tmp_path, kind):
         load_hand_model("mano", mano_dir=path.parent)
     assert not marker.exists()
     assert not path.with_suffix(".npz").exists()  # nothing cached
-
-
-@pytest.mark.parametrize("kind", PAYLOADS)
-def test_ik_command_with_malicious_mano_exits_2(tmp_path, clip_file, capsys, kind):  # noqa: F811
-    marker = tmp_path / "PWNED"
-    path, refused = _write_evil(tmp_path / "mano", kind, marker)
-    out = tmp_path / "o" / "POSES.npz"
-    with pytest.raises(SystemExit) as exc:
-        ik_main([str(clip_file[0]), "--out", str(out), "--hand", "mano", "--mano-dir", str(path.parent)])
-    assert exc.value.code == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("error: ") and re.search(f"refusing .*{refused}", err[0]), err
-    assert not marker.exists() and not out.exists()
 
 
 def _raw(ops: bytes) -> bytes:

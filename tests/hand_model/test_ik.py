@@ -1,5 +1,5 @@
 """Batched IK: stage-1 alignment, recovery of poses made by the model itself, limits, masked
-and degenerate frames, the POSES file and the command line."""
+and degenerate frames, and the POSES file (the command line: tests/commands/test_ik_command.py)."""
 import json
 import sys
 from pathlib import Path
@@ -12,10 +12,11 @@ from scipy.spatial.transform import Rotation, Slerp
 from smashg_torch.data.dataset import Clip, save_clip, save_dataset, Dataset
 from smashg_torch.hand_model import limit_violation, load_hand_model, pose_to_angles
 from smashg_torch.hand_model.anatomy import sample_angles
-from smashg_torch.ik import IKError, IKSettings, fit_keypoints, load_poses, main, poses_to_mesh, save_poses, similarity_align
+from smashg_torch.hand_model.ik import IKError, IKSettings, fit_keypoints, similarity_align
+from smashg_torch.hand_model.poses import load_poses, poses_to_mesh, save_poses
 
 sys.path.insert(0, str(Path(__file__).parent))
-from test_hand_model import write_fake_mano  # noqa: E402
+from test_hand_models import write_fake_mano  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -154,7 +155,7 @@ def test_ik_with_a_mano_model(tmp_path):
 
 
 # --------------------------------------------------------------------------------------
-# files and the command line
+# the POSES file
 # --------------------------------------------------------------------------------------
 
 
@@ -181,31 +182,6 @@ def test_poses_file_round_trip(tmp_path, clip_file, hand):
     assert verts.shape == (30, hand.num_vertices, 3) and kp.shape == (30, 21, 3) and verts.dtype == np.float32
 
 
-def test_cli_writes_poses(tmp_path, clip_file, capsys):
-    path, clip = clip_file
-    out = tmp_path / "out" / "POSES.npz"
-    assert main([str(path), "--out", str(out), "--iters", "6"]) == 0
-    poses = load_poses(out)
-    assert poses["hand_pose"].shape == (30, 45) and not poses["mask"][7]
-    assert poses["meta"]["source"] == str(path) and poses["meta"]["settings"]["iters"] == 6
-    assert "1 frames" not in capsys.readouterr().out
-    # a dataset folder with --clip
-    root = save_dataset(Dataset(clips=[clip], labels=["ok"]), tmp_path / "ds")
-    assert main([str(root), "--clip", "ok_000", "--out", str(tmp_path / "p2.npz"), "--iters", "3"]) == 0
-    assert (tmp_path / "p2.npz").is_file()
-
-
-def test_out_without_npz_suffix_is_written_exactly_there(tmp_path, clip_file, capsys):
-    path, _ = clip_file
-    out = tmp_path / "o" / "poses"
-    out.parent.mkdir()
-    out.write_bytes(b"old")  # an existing file of that name is replaced by the result
-    assert main([str(path), "--out", str(out), "--iters", "3"]) == 0
-    assert load_poses(out)["hand_pose"].shape == (30, 45)
-    assert [p.name for p in out.parent.iterdir()] == ["poses"]  # no poses.npz, no temporary file
-    assert str(out) in capsys.readouterr().out
-
-
 def test_an_interrupted_poses_write_leaves_the_old_file_and_no_temporary(tmp_path, clip_file, hand, monkeypatch):
     _, clip = clip_file
     poses = fit_keypoints(clip.keypoints, clip.mask, hand, iters=2, log=lambda m: None)
@@ -221,40 +197,3 @@ def test_an_interrupted_poses_write_leaves_the_old_file_and_no_temporary(tmp_pat
     with pytest.raises(KeyboardInterrupt):
         save_poses(out, poses)
     assert out.read_bytes() == b"old" and [p.name for p in out.parent.iterdir()] == ["poses"]
-
-
-@pytest.mark.parametrize(
-    "extra, message",
-    [
-        ([], "clip file not found"),
-        (["--hand", "smplx"], "unknown hand model 'smplx'"),
-        (["--hand", "mano"], "needs --mano-dir"),
-        (["--hand", "mano", "--mano-dir", "MANODIR"], "MANO_LEFT.pkl: not a readable MANO model file"),
-        (["--clip", "x"], "--clip is only for a dataset folder"),
-        (["--iters", "-1"], "--iters must be >= 0"),
-    ],
-)
-def test_cli_bad_inputs_exit_2_and_write_nothing(tmp_path, clip_file, capsys, extra, message):
-    path, _ = clip_file
-    mano = tmp_path / "mano"
-    mano.mkdir()
-    (mano / "MANO_LEFT.pkl").write_bytes(b"garbage")
-    source = tmp_path / "missing.npz" if message == "clip file not found" else path
-    out = tmp_path / "o" / "POSES.npz"
-    args = [str(source), "--out", str(out)] + [str(mano) if a == "MANODIR" else a for a in extra]
-    with pytest.raises(SystemExit) as exc:
-        main(args)
-    assert exc.value.code == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("error: ") and message in err[0]
-    assert not out.exists() and not out.parent.exists()
-
-
-def test_cli_dataset_folder_errors(tmp_path, clip_file, capsys):
-    _, clip = clip_file
-    root = save_dataset(Dataset(clips=[clip], labels=["ok"]), tmp_path / "ds")
-    for args, message in (([], "needs --clip NAME (one of ok_000)"), (["--clip", "nope"], "no clip named 'nope'")):
-        with pytest.raises(SystemExit) as exc:
-            main([str(root), "--out", str(tmp_path / "P.npz")] + args)
-        assert exc.value.code == 2 and message in capsys.readouterr().err
-    assert not (tmp_path / "P.npz").exists()
