@@ -34,7 +34,6 @@ from __future__ import annotations
 import argparse
 import csv
 import io
-import json
 import os
 import platform
 import sys
@@ -48,7 +47,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np  # noqa: E402
 
 from smashg_torch.errors import ConfigError, SmashgError  # noqa: E402
-from smashg_torch.fileio import atomic_write  # noqa: E402
+from smashg_torch.cli import ArgumentParser  # noqa: E402
+from smashg_torch.fileio import atomic_write, write_json  # noqa: E402
 
 BASELINE = "baseline"
 BASELINE_MODEL = "krr"
@@ -72,14 +72,8 @@ def default_models() -> list[str]:
     return names
 
 
-class Parser(argparse.ArgumentParser):
-    def error(self, message):
-        print(f"error: {message} (see --help)", file=sys.stderr)
-        sys.exit(2)
-
-
 def parse_args(argv=None):
-    p = Parser(prog="python experiments/lasa_benchmark.py", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = ArgumentParser(prog="python experiments/lasa_benchmark.py", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--models", default=None,
                    help=f"comma-separated model names (default: {','.join(DEFAULT_MODELS)}, plus eflow when it is registered)")
     p.add_argument("--shapes", default="dev", help="dev (the 20 development shapes, default) or comma-separated development shape names")
@@ -102,12 +96,11 @@ def model_settings(name: str) -> tuple[dict, dict]:
     without a ``configs/model/<name>.yaml`` gets its constructor defaults."""
     from omegaconf import OmegaConf
 
-    from smashg_torch.config import CONFIG_DIR
-    from smashg_torch.evaluate import compose_config
+    from smashg_torch.config import CONFIG_DIR, compose
 
     overrides = ["trainer.progress=false"]
     has_config = (CONFIG_DIR / "model" / f"{name}.yaml").is_file()
-    cfg = compose_config(([f"model={name}"] if has_config else []) + overrides)
+    cfg = compose("evaluate", ([f"model={name}"] if has_config else []) + overrides)
     params = OmegaConf.to_container(cfg.model.params, resolve=True) if has_config and cfg.model.get("params") is not None else {}
     return dict(params or {}), OmegaConf.to_container(cfg.trainer, resolve=True)
 
@@ -385,7 +378,7 @@ def main(argv=None) -> int:
         "summary": summary, "failed": failed, "per_demo": results,
         "machine": f"{platform.machine()}, Python {platform.python_version()}, torch {torch.__version__}",
     }
-    atomic_write(out / "results.json", lambda tmp: Path(tmp).write_text(json.dumps(record, indent=1, default=float)))
+    write_json(out / "results.json", record)
     files = ["summary.md", "per_shape.csv", "results.json"]
     if not args.no_figure:
         ranked = [k for k in names if k in summary and np.isfinite(summary[k]["heldout"])

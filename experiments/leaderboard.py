@@ -4,7 +4,7 @@
     python experiments/leaderboard.py --models krr,gp --folds 9 trainer.max_epochs=100
     python -m smashg_torch.data.lasa --out data/lasa && python experiments/leaderboard.py --data data/lasa --models krr --folds 7 --out runs/leaderboard_lasa
 
-Runs ``smashg_torch.evaluate`` in-process for every model (the same configs, so any extra
+Runs the cross-validation of ``smashg_torch.evaluate`` in-process for every model (the same configs, so any extra
 ``key=value`` Hydra override applies to all), writes each report to ``OUT/<model>/`` and
 prints one markdown row per model, for the README; the table also goes to
 ``OUT/leaderboard.md`` and ``OUT/leaderboard.json``. Besides the errors: whether rollouts
@@ -22,7 +22,6 @@ per-shape LASA benchmark against the study's kernel ridge.)
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 import traceback
@@ -31,8 +30,9 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from smashg_torch.errors import ConfigError, SmashgError  # noqa: E402
-from smashg_torch.evaluate import compose_config, run  # noqa: E402
-from smashg_torch.fileio import atomic_write  # noqa: E402
+from smashg_torch.analysis.crossval import evaluate_config  # noqa: E402
+from smashg_torch.config import compose  # noqa: E402
+from smashg_torch.fileio import atomic_write, write_json  # noqa: E402
 
 DEFAULT_MODELS = "krr,rff,gp,node,eflow"
 DEFAULT_DATA = "data/builtin"
@@ -124,9 +124,9 @@ def main(argv=None) -> int:
             continue
         t0 = time.perf_counter()
         try:
-            cfg = compose_config([f"model={name}", f"folds={folds}", f"k={args.k}", f"data.path={args.data}", f"data.generate={str(generate).lower()}",
-                                  f"out={out / name}", *args.overrides])
-            result = run(cfg, echo=False)
+            cfg = compose("evaluate", [f"model={name}", f"folds={folds}", f"k={args.k}", f"data.path={args.data}", f"data.generate={str(generate).lower()}",
+                                       f"out={out / name}", *args.overrides])
+            result = evaluate_config(cfg)[0]
         except SmashgError as exc:
             entries.append(entry | {"status": "failed", "reason": str(exc)})
             print(f"{name}: failed ({exc})", file=sys.stderr)
@@ -154,7 +154,7 @@ def main(argv=None) -> int:
                  ", ".join(f"{e['model']} by {e['recognition'].replace('_', '-')}" for e in ok) + ". Wall: " +
                  ", ".join(f"{e['model']} {e['wall_seconds']:.0f} s" for e in ok) + ".")
     atomic_write(out / "leaderboard.md", lambda tmp: Path(tmp).write_text(table + notes + "\n"))
-    atomic_write(out / "leaderboard.json", lambda tmp: Path(tmp).write_text(json.dumps(entries, indent=1)))
+    write_json(out / "leaderboard.json", entries)
     print(table + notes)
     return 1 if any(e["status"] == "failed" for e in entries) else 0
 

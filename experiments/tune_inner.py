@@ -45,6 +45,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from smashg_torch.errors import ConfigError, SmashgError  # noqa: E402
+from smashg_torch.fileio import write_json  # noqa: E402
 
 DEFAULT_DATA = "data/builtin"
 #: outer held-out clips per label when --outer-holdout is not given
@@ -326,8 +327,7 @@ def main(argv=None) -> int:
     if args.out:
         result.update({"data": str(args.data), "trainer": trainer, "standardizer": standardizer,
                        "features": features if dataset.kind == "hand" else None})
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(json.dumps(result, indent=1, default=float))
+        write_json(args.out, result)
         print(f"wrote {args.out}")
     return 0
 

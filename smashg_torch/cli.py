@@ -1,4 +1,9 @@
-"""Shared command-line plumbing: user errors become one line on stderr and a non-zero exit."""
+"""Shared command-line plumbing: user errors become one line on stderr and a non-zero exit.
+
+In: a command's entry point and its user-given paths. Out: ``error: ...`` on stderr with exit 2
+for a user error, exit 130 for an interrupt (:func:`run_command`), and the output-folder checks
+(:func:`check_writable`, :func:`check_output_folder`) that run before any work.
+"""
 from __future__ import annotations
 
 import argparse
@@ -7,7 +12,7 @@ import os
 import sys
 from pathlib import Path
 
-from .errors import SmashgError
+from .errors import ConfigError, SmashgError
 
 EXIT_USER_ERROR = 2
 
@@ -32,6 +37,18 @@ def user_errors(fn):
     return wrapper
 
 
+def run_command(main) -> None:
+    """Run a command's ``main()`` as its ``__main__`` and exit: an interrupt that reaches it
+    (outside the run that :func:`user_errors` guards, e.g. while Hydra sets up, or the
+    ``KeyboardInterrupt`` that :mod:`smashg_torch.dynamics.lightning` raises again after Lightning
+    caught Ctrl+C and removed its checkpoints) is ``error: interrupted`` with exit 130; otherwise exit 0."""
+    try:
+        main()
+    except KeyboardInterrupt:
+        fail("interrupted", 130)
+    sys.exit(0)
+
+
 class ArgumentParser(argparse.ArgumentParser):
     """argparse, but a usage error is one 'error: ...' line and exit 2, like every other user error."""
 
@@ -50,4 +67,23 @@ def check_writable(path, option: str, *, error=SmashgError) -> Path:
             if not os.access(parent, os.W_OK | os.X_OK):
                 raise error(f"{option} {path}: {parent} is not writable")
             break
+    return path
+
+
+def check_output_folder(path, what: str) -> Path:
+    """Refuse an output folder that is an existing file, lies under a file, or whose nearest
+    existing parent cannot be written to (a :class:`ConfigError` naming the setting ``what``),
+    before anything is read, trained or written."""
+    if path is None or str(path).strip() == "":
+        raise ConfigError(f"{what} must be a folder path, got {path!r}")
+    path = Path(str(path))
+    if path.exists() and not path.is_dir():
+        raise ConfigError(f"{what}={path}: is an existing file, not a folder")
+    parent = path if path.exists() else path.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if parent.exists() and not parent.is_dir():
+        raise ConfigError(f"{what}={path}: cannot be made, {parent} is a file")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ConfigError(f"{what}={path}: cannot be written ({parent} is not writable)")
     return path

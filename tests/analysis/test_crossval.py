@@ -1,45 +1,22 @@
-"""Cross-validated evaluation: fold bookkeeping, metrics, recognition, the command and its errors."""
+"""Cross-validated evaluation (analysis.crossval): fold bookkeeping, metrics, recognition, rollouts, errors."""
 import json
-import os
-import subprocess
-import sys
 from collections import Counter
-from pathlib import Path
 
 import numpy as np
 import pytest
+from support.circles import state_dataset
 
-from smashg_torch.data import Clip, Dataset, load_dataset, save_dataset
-from smashg_torch.data.synthetic import generate_dataset, write_builtin_dataset
+from smashg_torch.analysis.crossval import assign_folds, cross_validate
+from smashg_torch.data import load_dataset
+from smashg_torch.data.synthetic import generate_dataset
 from smashg_torch.dynamics import MODEL_REGISTRY, register
 from smashg_torch.dynamics.krr import KRRDynamics
 from smashg_torch.errors import SmashgError
-from smashg_torch.evaluate import assign_folds, cross_validate
 
-ROOT = Path(__file__).resolve().parents[1]
 KEYS = {"version", "dataset", "kind", "units", "labels", "model", "folds", "leave_one_out", "k", "recognition",
         "per_gesture", "overall", "clips", "fold_assignments", "timing", "machine", "validity"}
 CLIP_KEYS = {"name", "label", "fold", "one_step", "one_step_static", "k_step", "horizon", "rollout", "dtw", "final",
              "predicted", "scores"}
-
-
-def run(args, cwd):
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    return subprocess.run([sys.executable, *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=300)
-
-
-def state_dataset(n=3, T=40, seed=0) -> Dataset:
-    """Two labels of generic (T, 3) states: circles turning one way or the other, slowly rising."""
-    rng = np.random.default_rng(seed)
-    clips = []
-    for label, sign in (("a", 1.0), ("b", -1.0)):
-        for i in range(n):
-            th = sign * 0.3 * np.arange(T) + rng.uniform(0, 2 * np.pi)
-            r = 1.0 + 0.2 * rng.standard_normal()
-            y = np.stack([r * np.cos(th), r * np.sin(th), np.linspace(0, 1, T) + 0.05 * rng.standard_normal()], axis=1)
-            y += 0.01 * rng.standard_normal(y.shape)
-            clips.append(Clip(f"{label}{i}", label, np.ones(T, bool), states=y, handedness="unknown"))
-    return Dataset(clips, ["a", "b"])
 
 
 @pytest.fixture(scope="module")
@@ -163,71 +140,6 @@ def test_bad_options_raise_clear_errors(kwargs, message):
         cross_validate(state_dataset(), **{"progress": False, **kwargs})
 
 
-@pytest.fixture(scope="module")
-def small_data(tmp_path_factory):
-    root = tmp_path_factory.mktemp("data") / "builtin"
-    write_builtin_dataset(root, n_clips=3, seed=5)
-    return root
-
-
-def test_command_writes_the_report(small_data, tmp_path):
-    out = tmp_path / "report"
-    r = run(["-m", "smashg_torch.evaluate", f"data.path={small_data}", "data.generate=false", "folds=2", "k=3", f"out={out}"], tmp_path)
-    assert r.returncode == 0, r.stderr
-    assert "| **all** | 18 |" in r.stdout and "recognition (lowest one-step error)" in r.stdout
-    metrics = json.loads((out / "metrics.json").read_text())
-    assert set(metrics) == KEYS and metrics["folds"] == 2 and not metrics["leave_one_out"] and metrics["k"] == 3
-    assert Counter(n for f in metrics["fold_assignments"] for n in f["held_out"]) == Counter(
-        f"{g}_{i:03d}" for g in metrics["labels"] for i in range(3))
-    assert (out / "confusion.png").stat().st_size > 5000
-    assert "| **all** |" in (out / "metrics.md").read_text() and "folds: 2" in (out / "config.yaml").read_text()
-    rollouts = load_dataset(out / "rollouts")  # the scored rollouts, one per held-out clip, as hand clips
-    assert rollouts.kind == "hand" and len(rollouts.clips) == 18 and rollouts.labels == metrics["labels"]
-    folds = {r["name"]: r["fold"] for r in metrics["clips"]}
-    assert {c.name: c.provenance["fold"] for c in rollouts.clips} == folds
-    assert all(c.provenance["held_out_clip"] == c.name and c.provenance["model"] == "krr" for c in rollouts.clips)
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["report"]  # Hydra leaves nothing behind
-
-
-@pytest.fixture(scope="module")
-def one_clip_gesture(tmp_path_factory):
-    ds = state_dataset()
-    ds.clips = ds.clips[:4]  # a0 a1 a2 b0
-    return save_dataset(ds, tmp_path_factory.mktemp("data") / "states")
-
-
-@pytest.mark.parametrize("args,message", [
-    (["model=nosuch"], "unknown model 'nosuch'; available: "),
-    (["folds=1"], "folds must be an integer from 2 to 3"),
-    (["DATA"], "gesture 'b' has 1 clip; cross-validation needs at least 2"),
-])
-def test_command_bad_input_is_one_clear_line(small_data, one_clip_gesture, tmp_path, args, message):
-    data = one_clip_gesture if args == ["DATA"] else small_data
-    args = [] if args == ["DATA"] else args
-    r = run(["-m", "smashg_torch.evaluate", f"data.path={data}", "data.generate=false", f"out={tmp_path / 'out'}", *args], tmp_path)
-    assert r.returncode == 2, r.stderr
-    assert message in r.stderr and "Traceback" not in r.stderr
-    assert r.stderr.strip().count("\n") == 0
-    assert list(tmp_path.iterdir()) == []
-
-
-def test_leaderboard_reports_unavailable_models_as_skipped(tmp_path):
-    data = save_dataset(state_dataset(), tmp_path / "states")
-    from importlib import util
-
-    spec = util.spec_from_file_location("leaderboard", ROOT / "experiments" / "leaderboard.py")
-    board = util.module_from_spec(spec)
-    spec.loader.exec_module(board)
-    code = board.main(["--models", "krr,nosuch", "--folds", "2", "--data", str(data), "--out", str(tmp_path / "lb"),
-                       "model.params.gamma=0.1"])
-    assert code == 0
-    table = (tmp_path / "lb" / "leaderboard.md").read_text()
-    assert "| krr | " in table and "| nosuch | skipped: unknown model 'nosuch'" in table
-    entries = json.loads((tmp_path / "lb" / "leaderboard.json").read_text())
-    assert entries[0]["status"] == "ok" and entries[0]["accuracy"] == 1.0
-    assert (tmp_path / "lb" / "krr" / "metrics.json").is_file()
-
-
 def test_the_scored_rollouts_are_written_with_their_provenance(tmp_path):
     ds = state_dataset()
     res = cross_validate(ds, "krr", {"alpha": 0.01, "gamma": 0.1}, k=3, progress=False, rollouts=tmp_path / "rollouts")
@@ -259,22 +171,3 @@ def test_diverged_rollouts_are_written_with_their_frames_masked(tmp_path):
         MODEL_REGISTRY.pop("test_blowup2", None)
     for clip in load_dataset(tmp_path / "r").clips:
         assert clip.mask[0] and not clip.mask.all()
-
-
-def test_settling_tells_a_motion_that_stops_from_one_that_goes_on():
-    from smashg_torch.data.dataset import Clip, Dataset
-    from smashg_torch.analysis.evaluation import end_states, settling
-    from smashg_torch.dynamics.fitting import fit_models
-
-    rng = np.random.default_rng(0)
-    t = np.arange(30.0)[:, None]
-    stops = [np.hstack([3 * np.exp(-t / 4), 2 * np.exp(-t / 5)]) + 0.01 * rng.standard_normal((30, 2)) for _ in range(4)]
-    goes = [np.hstack([0.1 * t, -0.05 * t]) + 0.01 * rng.standard_normal((30, 2)) for _ in range(4)]
-    ds = Dataset([Clip(f"s{i}", "stops", np.ones(30, bool), states=x) for i, x in enumerate(stops)]
-                 + [Clip(f"g{i}", "goes", np.ones(30, bool), states=x) for i, x in enumerate(goes)], ["stops", "goes"])
-    models = fit_models(ds, ["stops", "goes"], "krr", spec=None, standardizer={"per": "label"})
-    s = settling(models["stops"], ds.clips[0], end_states(models["stops"], ds.by_label("stops")))
-    g = settling(models["goes"], ds.clips[4], end_states(models["goes"], ds.by_label("goes")))
-    # the decays start 3.6 units from where they end; the lines travel 3.3 units per clip
-    assert s["drift"] < 0.3 and s["end_long"] < 0.3
-    assert g["drift"] > 10 * s["drift"] and g["end_long"] > 10 * g["end_spread"]

@@ -1,17 +1,14 @@
-"""The command-line entry points: end to end on small data, and their bad-input messages."""
+"""python -m smashg_torch.demo: end to end on small data, and its bad-input messages."""
 import json
 import os
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import ROOT
 
-from smashg_torch.data import Clip, Dataset, save_dataset
 from smashg_torch.data.synthetic import write_builtin_dataset
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def run(args, cwd):
@@ -24,49 +21,6 @@ def small_data(tmp_path_factory):
     root = tmp_path_factory.mktemp("data") / "builtin"
     write_builtin_dataset(root, n_clips=4, seed=5)
     return root
-
-
-def test_train_one_gesture_writes_a_checkpoint(small_data, tmp_path):
-    r = run(["smashg_torch.train", "gesture=OK", f"data.path={small_data}", "data.holdout=1"], tmp_path)
-    assert r.returncode == 0, r.stderr
-    folder = tmp_path / "checkpoints" / "ok" / "krr"
-    meta = json.loads((folder / "model.json").read_text())
-    assert meta["gesture"] == "ok" and meta["dim"] == 63 and meta["params"]["gamma"] == 0.01
-    assert len(meta["info"]["train_clips"]) == 3 and meta["info"]["holdout"] == ["ok_003"]
-    assert "gesture: OK" in (folder / "config.yaml").read_text()
-    assert not (tmp_path / "checkpoints" / "paper").exists()
-
-
-@pytest.mark.parametrize("args,message", [
-    (["gesture=wave"], "unknown gesture 'wave'"),
-    (["data.path=nowhere", "data.generate=false"], "nowhere: dataset not found"),
-    (["model.params.alpha=-1"], "alpha must be positive"),
-    (["features.rotation=quaternion"], "unknown rotation 'quaternion'"),
-    (["data.holdout=4"], "cannot hold out 4"),
-    (["model=bogus"], "unknown model 'bogus'; available: "),
-    (["trainer.nonsense=1"], "nonsense"),
-])
-def test_train_bad_input_is_one_clear_line(small_data, tmp_path, args, message):
-    r = run(["smashg_torch.train", f"data.path={small_data}", *args], tmp_path)
-    assert r.returncode == 2
-    assert message in r.stderr and "Traceback" not in r.stderr
-    assert r.stderr.strip().count("\n") == 0
-    assert not (tmp_path / "checkpoints").exists()
-
-
-def test_train_on_generic_state_trajectories(tmp_path):
-    rng = np.random.default_rng(0)
-    clips = []
-    for label in ("a", "b"):
-        for i in range(3):
-            y = np.cumsum(rng.normal(size=(20, 4)), axis=0) * (1 if label == "a" else -1)
-            clips.append(Clip(f"{label}{i}", label, np.ones(20, bool), states=y, handedness="unknown"))
-    save_dataset(Dataset(clips, ["a", "b"]), tmp_path / "states")
-    r = run(["smashg_torch.train", "gesture=all", "pooled=true", f"data.path={tmp_path / 'states'}", "data.generate=false"], tmp_path)
-    assert r.returncode == 0, r.stderr
-    assert sorted(p.name for p in (tmp_path / "checkpoints").iterdir()) == ["a", "all", "b"]
-    meta = json.loads((tmp_path / "checkpoints" / "all" / "krr" / "model.json").read_text())
-    assert meta["dim"] == 4 and meta["feature_spec"] is None
 
 
 def no_motion_errors(root, holdout):

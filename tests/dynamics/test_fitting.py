@@ -1,12 +1,13 @@
-"""Gesture labels (case-preserving, friendly spellings only when unambiguous) and the optional pooled model."""
+"""Gesture labels (case-preserving, friendly spellings only when unambiguous) and the optional pooled model,
+as the gestures of a training run (dynamics.checkpoints.train_gestures) resolve and fit them."""
 import json
 
 import numpy as np
 import pytest
 
-from smashg_torch import train
 from smashg_torch.config import compose
 from smashg_torch.data import Clip, Dataset, load_dataset, save_dataset
+from smashg_torch.dynamics.checkpoints import train_gestures
 from smashg_torch.errors import SmashgError
 from smashg_torch.labels import ALL, normalize_label, resolve_gestures, resolve_label
 
@@ -61,24 +62,23 @@ def train_cfg(data, ckpt, *overrides):
 def test_train_all_without_and_with_the_pooled_model(tmp_path, capsys):
     data = state_dataset(tmp_path / "d", ["Angle", "BendedLine"])
     assert compose("train", []).pooled is False  # the default: one model per label only
-    out = train.run(train_cfg(data, tmp_path / "a", "gesture=all"))
+    out = train_gestures(train_cfg(data, tmp_path / "a", "gesture=all"))
     assert sorted(out) == ["Angle", "BendedLine"]
     assert sorted(p.name for p in (tmp_path / "a").iterdir()) == ["Angle", "BendedLine"]
-    out = train.run(train_cfg(data, tmp_path / "b", "gesture=all", "pooled=true"))
+    out = train_gestures(train_cfg(data, tmp_path / "b", "gesture=all", "pooled=true"))
     assert sorted(out) == ["Angle", "BendedLine", "all"]
     meta = json.loads((tmp_path / "b" / "all" / "krr" / "model.json").read_text())
     assert meta["gesture"] == "all" and len(meta["info"]["train_clips"]) == 4  # 2 of each label (1 held out)
     with pytest.raises(SmashgError, match="pooled must be true or false"):
-        train.run(train_cfg(data, tmp_path / "c", "gesture=all", "pooled=maybe"))
+        train_gestures(train_cfg(data, tmp_path / "c", "gesture=all", "pooled=maybe"))
     capsys.readouterr()
 
 
-def test_train_a_case_preserving_label_into_its_own_folder(tmp_path, capsys):
+def test_train_a_case_preserving_label_into_its_own_folder(tmp_path):
     data = state_dataset(tmp_path / "d", ["Angle", "BendedLine"])
-    out = train.run(train_cfg(data, tmp_path / "ck", "gesture=angle"))
+    out = train_gestures(train_cfg(data, tmp_path / "ck", "gesture=angle"))
     assert list(out) == ["Angle"] and out["Angle"] == tmp_path / "ck" / "Angle" / "krr"
     meta = json.loads((out["Angle"] / "model.json").read_text())
     assert meta["gesture"] == "Angle" and all(n.startswith("Angle") for n in meta["info"]["train_clips"])
-    assert "Angle" in capsys.readouterr().out
     with pytest.raises(SmashgError, match=r"unknown gesture 'circle'; this dataset has: Angle, BendedLine \(or 'all'\)"):
-        train.run(train_cfg(data, tmp_path / "ck", "gesture=circle"))
+        train_gestures(train_cfg(data, tmp_path / "ck", "gesture=circle"))

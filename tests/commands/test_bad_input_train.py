@@ -12,7 +12,7 @@ from smashg_torch.data import Clip, Dataset, load_dataset, save_dataset
 from smashg_torch.dynamics import load_model
 from smashg_torch.errors import SmashgError
 
-from conftest import run_main
+from conftest import ROOT, run_main
 
 
 def state_data(root, labels=("ok", "paper"), n=3, T=12, D=2):
@@ -216,10 +216,8 @@ def test_command_line_bad_input_exits_2_with_one_line(data, tmp_path, module, ar
     import os
     import subprocess
     import sys
-    from pathlib import Path
 
-    root = Path(__file__).resolve().parents[1]
-    env = dict(os.environ, PYTHONPATH=str(root))
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
     work = tmp_path / "work"
     work.mkdir()
     r = subprocess.run([sys.executable, "-m", f"smashg_torch.{module}", f"data.path={data}", "data.generate=false",

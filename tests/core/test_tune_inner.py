@@ -2,15 +2,13 @@
 and it picks the better of two settings."""
 import json
 from importlib import util
-from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import ROOT
 
 from smashg_torch.data.dataset import Clip, Dataset, save_dataset
 from smashg_torch.errors import SmashgError
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")

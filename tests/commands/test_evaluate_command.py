@@ -1,0 +1,70 @@
+"""python -m smashg_torch.evaluate: the report it writes, and its bad-input messages."""
+import json
+import os
+import subprocess
+import sys
+from collections import Counter
+
+import pytest
+from conftest import ROOT
+from support.circles import state_dataset
+
+from smashg_torch.data import load_dataset, save_dataset
+from smashg_torch.data.synthetic import write_builtin_dataset
+
+#: the top-level keys of metrics.json
+KEYS = {"version", "dataset", "kind", "units", "labels", "model", "folds", "leave_one_out", "k", "recognition",
+        "per_gesture", "overall", "clips", "fold_assignments", "timing", "machine", "validity"}
+
+
+def run(args, cwd):
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    return subprocess.run([sys.executable, *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=300)
+
+
+@pytest.fixture(scope="module")
+def small_data(tmp_path_factory):
+    root = tmp_path_factory.mktemp("data") / "builtin"
+    write_builtin_dataset(root, n_clips=3, seed=5)
+    return root
+
+
+def test_command_writes_the_report(small_data, tmp_path):
+    out = tmp_path / "report"
+    r = run(["-m", "smashg_torch.evaluate", f"data.path={small_data}", "data.generate=false", "folds=2", "k=3", f"out={out}"], tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "| **all** | 18 |" in r.stdout and "recognition (lowest one-step error)" in r.stdout
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert set(metrics) == KEYS and metrics["folds"] == 2 and not metrics["leave_one_out"] and metrics["k"] == 3
+    assert Counter(n for f in metrics["fold_assignments"] for n in f["held_out"]) == Counter(
+        f"{g}_{i:03d}" for g in metrics["labels"] for i in range(3))
+    assert (out / "confusion.png").stat().st_size > 5000
+    assert "| **all** |" in (out / "metrics.md").read_text() and "folds: 2" in (out / "config.yaml").read_text()
+    rollouts = load_dataset(out / "rollouts")  # the scored rollouts, one per held-out clip, as hand clips
+    assert rollouts.kind == "hand" and len(rollouts.clips) == 18 and rollouts.labels == metrics["labels"]
+    folds = {r["name"]: r["fold"] for r in metrics["clips"]}
+    assert {c.name: c.provenance["fold"] for c in rollouts.clips} == folds
+    assert all(c.provenance["held_out_clip"] == c.name and c.provenance["model"] == "krr" for c in rollouts.clips)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["report"]  # Hydra leaves nothing behind
+
+
+@pytest.fixture(scope="module")
+def one_clip_gesture(tmp_path_factory):
+    ds = state_dataset()
+    ds.clips = ds.clips[:4]  # a0 a1 a2 b0
+    return save_dataset(ds, tmp_path_factory.mktemp("data") / "states")
+
+
+@pytest.mark.parametrize("args,message", [
+    (["model=nosuch"], "unknown model 'nosuch'; available: "),
+    (["folds=1"], "folds must be an integer from 2 to 3"),
+    (["DATA"], "gesture 'b' has 1 clip; cross-validation needs at least 2"),
+])
+def test_command_bad_input_is_one_clear_line(small_data, one_clip_gesture, tmp_path, args, message):
+    data = one_clip_gesture if args == ["DATA"] else small_data
+    args = [] if args == ["DATA"] else args
+    r = run(["-m", "smashg_torch.evaluate", f"data.path={data}", "data.generate=false", f"out={tmp_path / 'out'}", *args], tmp_path)
+    assert r.returncode == 2, r.stderr
+    assert message in r.stderr and "Traceback" not in r.stderr
+    assert r.stderr.strip().count("\n") == 0
+    assert list(tmp_path.iterdir()) == []
