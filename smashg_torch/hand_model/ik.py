@@ -397,7 +397,7 @@ def fit_keypoints(keypoints, mask=None, hand: str | HandModel = "builtin", *, ma
                   init: dict | None = None, batched: bool = True, progress: bool | None = False, log=None,
                   source: str | None = None) -> dict:
     """Fit a hand model to a clip of keypoints ``(T, 21, 3)`` (metres, canonical layout) with
-    ``mask`` ``(T,)`` (default: all frames). Returns the POSES arrays (module docstring) and
+    ``mask`` ``(T,)`` (default: all frames). Returns the POSES arrays (:mod:`.poses`) and
     ``meta`` (a JSON string). ``hand``: a model name or a :class:`HandModel`; ``batched=False``
     solves frame by frame (the study's way; no temporal term) for comparison; ``init``: a
     previous solution (``global_orient`` (T, 3), ``hand_pose`` (T, 45)) to start from;

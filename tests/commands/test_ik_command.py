@@ -88,3 +88,13 @@ def test_ik_command_with_malicious_mano_exits_2(tmp_path, clip_file, capsys, kin
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("error: ") and re.search(f"refusing .*{refused}", err[0]), err
     assert not marker.exists() and not out.exists()
+
+
+def test_cli_refuses_a_poses_file_as_input(tmp_path, clip_file, capsys):
+    path, _ = clip_file
+    poses = tmp_path / "P.npz"
+    assert main([str(path), "--out", str(poses), "--iters", "2"]) == 0
+    with pytest.raises(SystemExit) as exc:
+        main([str(poses), "--out", str(tmp_path / "again.npz")])
+    assert exc.value.code == 2 and "is a POSES file" in capsys.readouterr().err
+    assert not (tmp_path / "again.npz").exists()

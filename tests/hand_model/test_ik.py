@@ -9,7 +9,7 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation, Slerp
 
-from smashg_torch.data.dataset import Clip, save_clip, save_dataset, Dataset
+from smashg_torch.data.dataset import Clip, save_clip
 from smashg_torch.hand_model import limit_violation, load_hand_model, pose_to_angles
 from smashg_torch.hand_model.anatomy import sample_angles
 from smashg_torch.hand_model.ik import IKError, IKSettings, fit_keypoints, similarity_align
