@@ -8,7 +8,7 @@ from conftest import run_main
 import pytest
 
 from smashg_torch import rollout as rollout_cmd
-from smashg_torch import train
+from smashg_torch.dynamics.checkpoints import train_gestures
 from smashg_torch.config import compose
 from smashg_torch.data import Clip, Dataset, save_dataset
 from smashg_torch.dynamics import check_same_run, load_model
@@ -41,7 +41,7 @@ def siblings(parent):
 def trained(tmp_path, capsys):
     data = state_dataset(tmp_path / "d")
     ckpt = tmp_path / "ck"
-    train.run(train_cfg(data, ckpt, "gesture=all"))
+    train_gestures(train_cfg(data, ckpt, "gesture=all"))
     capsys.readouterr()
     return data, ckpt
 
@@ -80,7 +80,7 @@ def test_an_interrupt_while_saving_leaves_the_old_checkpoint_whole(trained, monk
 
         monkeypatch.setattr(type(folder), "write_text", write_text)
     with pytest.raises(KeyboardInterrupt):
-        train.run(train_cfg(data, ckpt, "gesture=ok", "model.params.gamma=0.5"))
+        train_gestures(train_cfg(data, ckpt, "gesture=ok", "model.params.gamma=0.5"))
     monkeypatch.undo()
     capsys.readouterr()
     assert snapshot(folder) == before  # npz, json and config.yaml all from the old run
@@ -102,7 +102,7 @@ def test_an_interrupt_between_the_renames_puts_the_old_folder_back(trained, monk
 
     monkeypatch.setattr(os, "replace", replace)
     with pytest.raises(KeyboardInterrupt):
-        train.run(train_cfg(data, ckpt, "gesture=ok", "model.params.gamma=0.5"))
+        train_gestures(train_cfg(data, ckpt, "gesture=ok", "model.params.gamma=0.5"))
     monkeypatch.undo()
     capsys.readouterr()
     assert snapshot(folder) == before and siblings(folder.parent) == ["krr"]
@@ -113,7 +113,7 @@ def test_overwriting_replaces_the_checkpoint_and_keeps_logs(trained, capsys):
     folder = ckpt / "ok" / "krr"
     (folder / "logs").mkdir()
     old_id = json.loads((folder / "model.json").read_text())["run_id"]
-    train.run(train_cfg(data, ckpt, "gesture=ok", "model.params.gamma=0.5"))
+    train_gestures(train_cfg(data, ckpt, "gesture=ok", "model.params.gamma=0.5"))
     capsys.readouterr()
     meta = json.loads((folder / "model.json").read_text())
     assert meta["run_id"] != old_id and meta["params"]["gamma"] == 0.5
@@ -124,7 +124,7 @@ def test_overwriting_replaces_the_checkpoint_and_keeps_logs(trained, capsys):
 def test_gestures_of_two_runs_are_refused_together(trained, tmp_path, capsys):
     data, ckpt = trained
     # an interrupted `train gesture=all` rerun: 'ok' is from the new run, 'other' from the old one
-    train.run(train_cfg(data, ckpt, "gesture=ok", "model.params.gamma=0.5"))
+    train_gestures(train_cfg(data, ckpt, "gesture=ok", "model.params.gamma=0.5"))
     capsys.readouterr()
     models = [load_model(ckpt / g / "krr") for g in ("ok", "other")]
     with pytest.raises(SmashgError, match="different training runs"):

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from smashg_torch import train
+from smashg_torch.dynamics.checkpoints import train_gestures
 from smashg_torch.data import Clip, Dataset, load_dataset, save_clip, save_dataset
 from smashg_torch.errors import DatasetError, SmashgError
 from smashg_torch.paths import check_name, checkpoint_folder, is_safe_name, resolve_inside
@@ -157,7 +157,7 @@ def run_train(args, tmp_path, monkeypatch, capsys):
 
     def main(argv):
         precheck("train", argv)
-        user_errors(train.run)(compose("train", argv))
+        user_errors(train_gestures)(compose("train", argv))
 
     return run_main(main, args, capsys)
 
@@ -203,6 +203,6 @@ def test_train_refuses_an_unsafe_model_name(tmp_path, capsys):
     cfg = compose("train", [f"data.path={data}", "data.generate=false", f"checkpoint_dir={tmp_path / 'ck'}",
                             "gesture=ok", "model.name=../../evil"])
     with pytest.raises(SmashgError, match=r"invalid model name '\.\./\.\./evil'"):
-        train.run(cfg)
+        train_gestures(cfg)
     assert not (tmp_path / "ck").exists() and not (tmp_path / "evil").exists()
     capsys.readouterr()
