@@ -49,7 +49,8 @@ sys.path.append(str(ROOT / "tests"))  # for support.videos, the tests' synthetic
 from smashg_torch.errors import SmashgError  # noqa: E402
 from smashg_torch.pose import MediaPipeHands  # noqa: E402
 from smashg_torch.pose.estimator import providers_for  # noqa: E402
-from smashg_torch.pose.remote import ESTIMATE, HEALTH, MAGIC, RemoteError, RemoteHands, pack, parse_address  # noqa: E402
+from smashg_torch.pose.remote import RemoteError, RemoteHands, parse_address  # noqa: E402
+from smashg_torch.pose.wire import ESTIMATE, HEALTH, MAGIC, pack  # noqa: E402
 from support.videos import moving_photo_frames  # noqa: E402
 
 PHOTO = ROOT / "tests" / "fixtures" / "handSrc.jpg"

@@ -17,7 +17,7 @@ import sys
 
 from .cli import ArgumentParser, user_errors
 from .pose import server as _server
-from .pose.remote import DEFAULT_MAX_BYTES, DEFAULT_PORT
+from .pose.wire import DEFAULT_MAX_BYTES, DEFAULT_PORT
 from .pose.server import DEFAULT_MAX_PIXELS, TOKEN_ENV, PoseServer, log, serve_until_signal
 
 #: --help: this docstring's usage, then the server's wire format and behaviour (its module docstring after the summary)

@@ -42,11 +42,11 @@ def run_main(main, argv, capsys):
 
 
 def read_message(s):
-    """The pose server's next message on socket ``s`` (wire format in smashg_torch.pose.remote):
+    """The pose server's next message on socket ``s`` (wire format in smashg_torch.pose.wire):
     (type, flags, id, JSON body), or None at the end of the stream."""
     import json
 
-    from smashg_torch.pose.remote import HEADER, MAGIC
+    from smashg_torch.pose.wire import HEADER, MAGIC
 
     def exactly(n):
         data = b""

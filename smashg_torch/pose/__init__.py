@@ -17,9 +17,9 @@ converted to ONNX) running on onnxruntime + OpenCV + numpy::
 
 Other networks plug in behind :class:`PoseBackend` (see :mod:`smashg_torch.pose.backend`).
 Modules: ``estimator`` (MediaPipeHands, onnxruntime providers), ``palm``/``crop``/``result``
-(its pieces), ``filters`` (one-euro smoothing), ``remote`` (wire format and the client backend),
-``server`` (the pose server of ``python -m smashg_torch.serve``), ``extract`` (videos -> clips, of
-``python -m smashg_torch.extract``), ``benchmark``.
+(its pieces), ``filters`` (one-euro smoothing), ``server`` (the pose server of ``python -m
+smashg_torch.serve``), ``wire`` (its wire format), ``remote`` (its client, the ``remote``
+backend), ``extract`` (videos -> clips, of ``python -m smashg_torch.extract``), ``benchmark``.
 """
 from .backend import BACKEND_REGISTRY, PoseBackend, available_backends, create_backend, register_backend
 from .estimator import ImageInputError, MediaPipeHands, PoseModelError, default_providers, load_session

@@ -1,4 +1,4 @@
-"""The remote pose backend: a client of ``python -m smashg_torch.serve`` and the wire format they share.
+"""The remote pose backend: :class:`RemoteHands`, a client of ``python -m smashg_torch.serve`` (:mod:`.server`).
 
     from smashg_torch.pose import create_backend
     hands = create_backend("remote", server="127.0.0.1:3333", tracking=True)
@@ -7,50 +7,8 @@
         ...
     hands.health()                                    # {"status": "ok", ...}
 
-Wire format (version 1): TCP; every message, in both directions, is a 16-byte header followed
-by ``length`` payload bytes. All integers are unsigned big-endian::
-
-    offset size field
-    0      4    magic   b"SMHP"
-    4      1    version 1
-    5      1    type    (below)
-    6      2    flags   (below)
-    8      4    id      request id chosen by the client; a response carries its request's id
-    12     4    length  payload bytes that follow (at most the server's --max-bytes)
-
-Client -> server:
-
-- ``1 AUTH``: payload = the shared token (UTF-8). When the server has a token, this must be the
-  first message (only HEALTH may come before it); the answer is ``129 OK`` or a closing ERROR.
-- ``2 ESTIMATE``: payload = one JPEG or PNG image. flags: ``1 TRACK`` crop from the hand this
-  connection's previous TRACK frame found (TRACK frames are processed in the order they were
-  sent; other frames are independent and run concurrently); ``2 RESET`` forget the tracked hand
-  first. The answer is ``130 RESULT``.
-- ``3 HEALTH``: empty payload; the answer is ``131 HEALTH``.
-
-Server -> client, payloads UTF-8 JSON:
-
-- ``129 OK``: ``{"ok": true}``.
-- ``130 RESULT``: ``{"hand": null}`` or ``{"hand": {"image_landmarks": [[x, y, z] * 21],
-  "world_landmarks": [[x, y, z] * 21], "presence": p, "handedness": h, "image_size": [w, h],
-  "rect": {"center": [x, y], "size": [w, h], "rotation": r}, "tracked": bool}, "ms": m}`` --
-  the fields of :class:`~smashg_torch.pose.result.HandResult` (pixels and metres), ``ms`` the
-  server's processing time.
-- ``131 HEALTH``: ``{"status": "ok", "version": 1, "model": ..., "workers": ..., "clients": ...,
-  "in_flight": ..., "served": ..., "errors": ..., "uptime_s": ..., "max_bytes": ..., "auth": bool}``.
-- ``255 ERROR``: ``{"error": message, "code": code}``; flag ``1 CLOSE`` means the server closes the
-  connection after it. Codes: ``bad_image`` (undecodable, not JPEG/PNG, or too many pixels) and
-  ``bad_request`` (unknown type) keep the connection; ``bad_magic``, ``bad_version``,
-  ``too_large``, ``unauthorized``, ``timeout`` (a message not completed within the read timeout,
-  or no first request / AUTH soon enough after connecting) and ``busy`` (too many clients) close
-  it. ``busy`` without the CLOSE flag answers one ESTIMATE refused because the server's queue of
-  image bytes is full (retry later). ``internal`` is a server fault. A connection may also be
-  closed without an ERROR: evicted for a newcomer while unauthenticated or idle, or because it
-  left its answers unread for the server's write timeout.
-
-Responses may come in any order (match them by id); the server reads at most
-``--max-in-flight`` requests of one connection ahead of its answers. Nothing is pickled: the
-server only decodes images and the client only parses JSON.
+The wire format (a header and a payload per message; JPEG/PNG in, JSON out) is described in
+:mod:`smashg_torch.pose.wire`.
 """
 from __future__ import annotations
 
@@ -69,41 +27,15 @@ import numpy as np
 from ..errors import ConfigError, SmashgError
 from .backend import register_backend
 from .result import HandRect, HandResult
+from .wire import (AUTH, DEFAULT_PORT, ERROR, ESTIMATE, FLAG_CLOSE, FLAG_RESET, FLAG_TRACK, HEADER_SIZE, HEALTH, HEALTH_REPLY, MAGIC,
+                   MAX_ID, OK, RESULT, VERSION, pack, unpack_header)
 
-MAGIC = b"SMHP"
-VERSION = 1
-HEADER = struct.Struct(">4sBBHII")
-HEADER_SIZE = HEADER.size  # 16
-
-AUTH, ESTIMATE, HEALTH = 1, 2, 3
-OK, RESULT, HEALTH_REPLY, ERROR = 129, 130, 131, 255
-FLAG_TRACK, FLAG_RESET = 1, 2
-FLAG_CLOSE = 1
-MAX_ID = 2 ** 32 - 1
-
-DEFAULT_PORT = 3333
-DEFAULT_MAX_BYTES = 8 * 1024 * 1024
 #: the client refuses server messages larger than this
 MAX_RESPONSE_BYTES = 4 * 1024 * 1024
-
-PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-JPEG_SOI = b"\xff\xd8"
-#: segments image_dimensions walks before it gives up on a JPEG (real files have a few dozen)
-MAX_JPEG_SEGMENTS = 1024
 
 
 class RemoteError(SmashgError):
     """The pose server cannot be reached, refused a request or broke the protocol."""
-
-
-def pack(msg_type: int, request_id: int, payload: bytes = b"", flags: int = 0) -> bytes:
-    """One message: header + payload."""
-    return HEADER.pack(MAGIC, VERSION, msg_type, flags, request_id, len(payload)) + payload
-
-
-def unpack_header(data: bytes) -> tuple[bytes, int, int, int, int, int]:
-    """(magic, version, type, flags, id, length) of a 16-byte header."""
-    return HEADER.unpack(data)
 
 
 def parse_address(server: str, default_port: int = DEFAULT_PORT) -> tuple[str, int]:
@@ -125,70 +57,6 @@ def parse_address(server: str, default_port: int = DEFAULT_PORT) -> tuple[str, i
     if not host or not 0 < port_number < 65536:
         raise ConfigError(f"server address must be HOST:PORT with a port in 1..65535, got {server!r}")
     return host, port_number
-
-
-def image_dimensions(data: bytes) -> tuple[str, int, int]:
-    """(format, width, height) read from a PNG or JPEG header without decoding the image.
-
-    Raises ValueError for anything else (or a truncated header)."""
-    if data[:8] == PNG_SIGNATURE:
-        if len(data) < 24 or data[12:16] != b"IHDR":
-            raise ValueError("truncated PNG header")
-        width, height = struct.unpack(">II", data[16:24])
-        return "png", int(width), int(height)
-    if data[:2] == JPEG_SOI:
-        # Real JPEGs have a few dozen segments before the frame header; the walk is bounded so that
-        # a payload made of millions of tiny segments or fill bytes costs microseconds, not seconds.
-        view = memoryview(data)
-        n, i = len(data), 2
-        for _ in range(MAX_JPEG_SEGMENTS):
-            if i + 4 > n:
-                break
-            if view[i] != 0xFF:
-                raise ValueError("malformed JPEG (expected a marker)")
-            marker = view[i + 1]
-            if marker == 0xFF:  # fill bytes: skip the whole run at once
-                run = np.frombuffer(view[i:i + 65536], np.uint8) != 0xFF
-                if not run.any():
-                    raise ValueError("malformed JPEG (a run of fill bytes)")
-                i += int(run.argmax()) - 1
-                continue
-            if marker in (0x01, *range(0xD0, 0xD8)):  # markers without a length
-                i += 2
-                continue
-            seg_len = (view[i + 2] << 8) | view[i + 3]
-            if seg_len < 2:
-                raise ValueError("malformed JPEG segment length")
-            if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
-                if i + 9 > n:
-                    break
-                height, width = struct.unpack(">HH", view[i + 5:i + 9])
-                return "jpeg", int(width), int(height)
-            if marker == 0xDA:  # start of scan before any frame header
-                break
-            i += 2 + seg_len
-        else:
-            raise ValueError(f"malformed JPEG (no frame header within {MAX_JPEG_SEGMENTS} segments)")
-        raise ValueError("JPEG without a frame header")
-    raise ValueError("not a JPEG or PNG image")
-
-
-def hand_to_json(hand: HandResult | None) -> dict | None:
-    if hand is None:
-        return None
-    d = {
-        "image_landmarks": hand.image_landmarks.tolist(),
-        "world_landmarks": hand.world_landmarks.tolist(),
-        "presence": float(hand.presence),
-        "handedness": float(hand.handedness),
-        "image_size": [int(hand.image_size[0]), int(hand.image_size[1])],
-        "tracked": bool(hand.tracked),
-        "rect": None,
-    }
-    if hand.rect is not None:
-        d["rect"] = {"center": [float(v) for v in hand.rect.center], "size": [float(v) for v in hand.rect.size],
-                     "rotation": float(hand.rect.rotation)}
-    return d
 
 
 def hand_from_json(d: dict | None) -> HandResult | None:

@@ -3,7 +3,7 @@ estimator threads), :class:`ServerThread` (one in a background thread) and :func
 (one in this thread until SIGINT/SIGTERM). An option ``--x-y`` below is the keyword ``x_y`` of
 :class:`PoseServer`; the command's ``--help`` shows this text from "Wire format" on.
 
-Wire format (version 1), in short -- the full description is in :mod:`smashg_torch.pose.remote`:
+Wire format (version 1), in short -- the full description is in :mod:`smashg_torch.pose.wire`:
 every message is a 16-byte header ``magic "SMHP" | version u8 | type u8 | flags u16 | id u32 |
 length u32`` (big-endian) and ``length`` payload bytes. Requests: ``1 AUTH`` (token),
 ``2 ESTIMATE`` (one JPEG/PNG image; flag 1 TRACK, 2 RESET), ``3 HEALTH``. Answers carry the
@@ -55,6 +55,7 @@ import logging
 import os
 import queue
 import signal
+import struct
 import threading
 import time
 from dataclasses import dataclass, field
@@ -64,9 +65,9 @@ import numpy as np
 
 from ..errors import ConfigError
 from .crop import rect_from_landmarks
-from .remote import (AUTH, DEFAULT_MAX_BYTES, DEFAULT_PORT, ERROR, ESTIMATE, FLAG_CLOSE, FLAG_RESET, FLAG_TRACK, HEADER_SIZE,
-                     HEALTH, HEALTH_REPLY, MAGIC, OK, RESULT, VERSION, hand_to_json, image_dimensions, pack, unpack_header)
-from .result import HandRect
+from .result import HandRect, HandResult
+from .wire import (AUTH, DEFAULT_MAX_BYTES, DEFAULT_PORT, ERROR, ESTIMATE, FLAG_CLOSE, FLAG_RESET, FLAG_TRACK, HEADER_SIZE,
+                   HEALTH, HEALTH_REPLY, MAGIC, OK, RESULT, VERSION, pack, unpack_header)
 
 #: the server's log keeps the command's name (what operators filter on)
 log = logging.getLogger("smashg_torch.serve")
@@ -115,9 +116,79 @@ MIN_SIDE = 8
 MAX_CONTROL_BYTES = 4096
 TOKEN_ENV = "SMASHG_POSE_TOKEN"
 
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+JPEG_SOI = b"\xff\xd8"
+#: segments image_dimensions walks before it gives up on a JPEG (real files have a few dozen)
+MAX_JPEG_SEGMENTS = 1024
+
 
 class BadImage(ValueError):
     """A frame that is not a decodable JPEG/PNG within the limits."""
+
+
+def image_dimensions(data: bytes) -> tuple[str, int, int]:
+    """(format, width, height) read from a PNG or JPEG header without decoding the image.
+
+    Raises ValueError for anything else (or a truncated header)."""
+    if data[:8] == PNG_SIGNATURE:
+        if len(data) < 24 or data[12:16] != b"IHDR":
+            raise ValueError("truncated PNG header")
+        width, height = struct.unpack(">II", data[16:24])
+        return "png", int(width), int(height)
+    if data[:2] == JPEG_SOI:
+        # Real JPEGs have a few dozen segments before the frame header; the walk is bounded so that
+        # a payload made of millions of tiny segments or fill bytes costs microseconds, not seconds.
+        view = memoryview(data)
+        n, i = len(data), 2
+        for _ in range(MAX_JPEG_SEGMENTS):
+            if i + 4 > n:
+                break
+            if view[i] != 0xFF:
+                raise ValueError("malformed JPEG (expected a marker)")
+            marker = view[i + 1]
+            if marker == 0xFF:  # fill bytes: skip the whole run at once
+                run = np.frombuffer(view[i:i + 65536], np.uint8) != 0xFF
+                if not run.any():
+                    raise ValueError("malformed JPEG (a run of fill bytes)")
+                i += int(run.argmax()) - 1
+                continue
+            if marker in (0x01, *range(0xD0, 0xD8)):  # markers without a length
+                i += 2
+                continue
+            seg_len = (view[i + 2] << 8) | view[i + 3]
+            if seg_len < 2:
+                raise ValueError("malformed JPEG segment length")
+            if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+                if i + 9 > n:
+                    break
+                height, width = struct.unpack(">HH", view[i + 5:i + 9])
+                return "jpeg", int(width), int(height)
+            if marker == 0xDA:  # start of scan before any frame header
+                break
+            i += 2 + seg_len
+        else:
+            raise ValueError(f"malformed JPEG (no frame header within {MAX_JPEG_SEGMENTS} segments)")
+        raise ValueError("JPEG without a frame header")
+    raise ValueError("not a JPEG or PNG image")
+
+
+def hand_to_json(hand: HandResult | None) -> dict | None:
+    """The ``hand`` of a RESULT answer (see :mod:`.wire`; the client reads it with :func:`.remote.hand_from_json`)."""
+    if hand is None:
+        return None
+    d = {
+        "image_landmarks": hand.image_landmarks.tolist(),
+        "world_landmarks": hand.world_landmarks.tolist(),
+        "presence": float(hand.presence),
+        "handedness": float(hand.handedness),
+        "image_size": [int(hand.image_size[0]), int(hand.image_size[1])],
+        "tracked": bool(hand.tracked),
+        "rect": None,
+    }
+    if hand.rect is not None:
+        d["rect"] = {"center": [float(v) for v in hand.rect.center], "size": [float(v) for v in hand.rect.size],
+                     "rotation": float(hand.rect.rotation)}
+    return d
 
 
 @dataclass

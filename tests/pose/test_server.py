@@ -17,9 +17,9 @@ from support.videos import moving_photo_frames
 
 from smashg_torch.errors import ConfigError
 from smashg_torch.pose import MediaPipeHands, create_backend
-from smashg_torch.pose.remote import (AUTH, ERROR, ESTIMATE, FLAG_CLOSE, HEADER, HEALTH, HEALTH_REPLY, MAGIC, RESULT,
-                                      RemoteError, RemoteHands, encode_image, image_dimensions, pack, parse_address)
-from smashg_torch.pose.server import ServerThread
+from smashg_torch.pose.remote import RemoteError, RemoteHands, encode_image, parse_address
+from smashg_torch.pose.server import ServerThread, image_dimensions
+from smashg_torch.pose.wire import AUTH, ERROR, ESTIMATE, FLAG_CLOSE, HEADER, HEALTH, HEALTH_REPLY, MAGIC, RESULT, pack
 
 PHOTO = FIXTURES / "handSrc.jpg"
 READ_TIMEOUT = 1.5

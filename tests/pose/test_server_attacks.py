@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 from conftest import FIXTURES, read_message
 
-from smashg_torch.pose.remote import (AUTH, ERROR, ESTIMATE, FLAG_CLOSE, HEADER, HEALTH, HEALTH_REPLY, MAGIC, RESULT,
-                                      RemoteError, RemoteHands, image_dimensions, pack)
 from smashg_torch.errors import ConfigError
-from smashg_torch.pose.server import PoseServer, ServerThread
+from smashg_torch.pose.remote import RemoteError, RemoteHands
+from smashg_torch.pose.server import PoseServer, ServerThread, image_dimensions
+from smashg_torch.pose.wire import AUTH, ERROR, ESTIMATE, FLAG_CLOSE, HEADER, HEALTH, HEALTH_REPLY, MAGIC, RESULT, pack
 
 PHOTO_BYTES = (FIXTURES / "handSrc.jpg").read_bytes()
 MB = 1024 * 1024
