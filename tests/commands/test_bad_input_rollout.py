@@ -17,7 +17,7 @@ MAINS = {"rollout": rollout_cmd.main, "compare": compare_cmd.main, "export": exp
 
 @pytest.fixture(scope="module")
 def env(tmp_path_factory):
-    """A small 4-D state dataset with a krr model for 'ok' (as in test_rollout.py's state data)."""
+    """A small 4-D state dataset with a krr model for 'ok' (as in conftest's small_krr state data)."""
     base = tmp_path_factory.mktemp("bad_input")
     rng = np.random.default_rng(0)
     clips = [Clip(f"ok{i}", "ok", np.ones(20, bool), states=np.cumsum(0.3 * rng.normal(size=(20, 4)), axis=0),
