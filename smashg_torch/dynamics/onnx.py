@@ -294,7 +294,7 @@ def onnx_rollout(session, z0, steps: int = 30, delta: float = 1.0, solver: str =
     return out
 
 
-# --- the sidecar and the command --------------------------------------------------------------
+# --- a checkpoint's export and its sidecar ----------------------------------------------------
 
 def sidecar_path(path) -> Path:
     """``field.onnx`` -> ``field.onnx.json`` (never ``field.json``: no clash with ``model.json``)."""
@@ -390,6 +390,8 @@ def _check_export(path, name, model, field, dtype, roll) -> float:
         raise SmashgError(f"{name}: the exported graph disagrees with torch by {dev:.3g} (> {tol:.3g}); nothing written")
     return dev
 
+
+# --- the export command's checks, before any work ---------------------------------------------
 
 def check_export_args(delta: float = 1.0, rollout_steps: int | None = None, out=None) -> None:
     """Refuse out-of-range values of the command and an unwritable ``out`` before any work."""
