@@ -79,14 +79,10 @@ def check_options(model_name: str, params: dict | None, k, recognition: str) -> 
         raise ConfigError(f"k (the multi-step horizon) must be an integer >= 1 and <= {MAX_K}, got {k!r}")
     if recognition not in RECOGNITION:
         raise ConfigError(f"unknown recognition {recognition!r}; choose one of {', '.join(RECOGNITION)}")
-    from ..dynamics import model_class
+    from ..dynamics.fitting import new_dynamics
     from .evaluation import has_likelihood
 
-    cls = model_class(model_name)
-    try:
-        cls(**(params or {}))  # bad hyperparameters fail here, before any fold is fitted
-    except TypeError as exc:
-        raise ConfigError(f"model {model_name!r}: bad parameters ({exc})") from None
+    cls = type(new_dynamics(model_name, params))  # bad hyperparameters fail here, before any fold is fitted
     likely = has_likelihood(cls)
     if recognition == "likelihood" and not likely:
         raise ConfigError(f"model {model_name!r} has no log_likelihood; use recognition=one_step (or auto)")
@@ -275,7 +271,6 @@ def _rollout_clip(model, clip, t0: int, traj: np.ndarray, model_name: str, param
         "dataset": str(dataset.root) if dataset.root else None, "train_clips": list(model.info.get("train_clips", []))})
 
 
-
 def evaluate_config(cfg) -> tuple[dict, dict[str, Path]]:
     """Evaluate as the evaluate config ``cfg`` says and write the report to ``cfg.out``
     (:func:`~smashg_torch.analysis.reports.write_report`, and the rollouts to ``out/rollouts``
@@ -283,8 +278,8 @@ def evaluate_config(cfg) -> tuple[dict, dict[str, Path]]:
     from omegaconf import OmegaConf
 
     from ..data.builtin import open_dataset
+    from ..dynamics.checkpoints import features_config, standardizer_config
     from ..dynamics.lightning import trainer_settings
-    from ..features import FeatureSpec
     from .reports import write_report
 
     # cheap checks before the data is opened or anything fitted: the output folder, k, the trainer
@@ -294,15 +289,10 @@ def evaluate_config(cfg) -> tuple[dict, dict[str, Path]]:
     trainer_settings(OmegaConf.to_container(cfg.trainer, resolve=True))
     dataset = open_dataset(cfg.data.path, cfg.data.generate, cfg.data.n_clips, cfg.data.seed)
     assign_folds(dataset, cfg.folds)  # cheap checks first: a bad folds value or too few clips
-    try:
-        spec = FeatureSpec(**cfg.features)
-    except (TypeError, ValueError) as exc:
-        raise ConfigError(f"features: {exc}") from None
+    spec = features_config(cfg)
     trainer = OmegaConf.to_container(cfg.trainer, resolve=True)
-    st = cfg.get("standardizer")
     result = cross_validate(dataset, cfg.model.name, params, spec, trainer, cfg.folds, cfg.k, cfg.recognition,
-                            progress=cfg.get("progress", True),
-                            standardizer=OmegaConf.to_container(st, resolve=True) if st is not None else None,
+                            progress=cfg.get("progress", True), standardizer=standardizer_config(cfg),
                             rollouts=Path(cfg.out) / "rollouts" if cfg.get("rollouts", True) else None,
                             validity=bool(cfg.get("validity", True)))
     return result, write_report(result, cfg.out, OmegaConf.to_yaml(cfg, resolve=True))

@@ -27,16 +27,23 @@ def standardizer_config(cfg: DictConfig) -> dict | None:
     return OmegaConf.to_container(st, resolve=True) if st is not None else None
 
 
+def features_config(cfg: DictConfig):
+    """The config's ``features`` as a :class:`~smashg_torch.features.FeatureSpec` (a bad setting is a ConfigError)."""
+    from ..features import FeatureSpec
+
+    try:
+        return FeatureSpec(**cfg.features)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"features: {exc}") from None
+
+
 def check_model_params(name: str, params: dict | None) -> None:
     """Bad hyperparameters (unknown, out of range) and an unsafe model name fail before the data is opened."""
     from ..paths import check_name
-    from . import model_class
+    from .fitting import new_dynamics
 
     check_name(name, "model name", "checkpoint folder", SmashgError)  # before it is looked up as a model
-    try:
-        model_class(name)(**(params or {}))
-    except TypeError as exc:
-        raise ConfigError(f"model {name!r}: bad parameters ({exc})") from None
+    new_dynamics(name, params)
 
 
 def preflight(cfg: DictConfig) -> None:
@@ -60,7 +67,7 @@ def train_gestures(cfg: DictConfig, progress: Callable[[str], None] | None = Non
     """
     from ..analysis.evaluation import clip_metrics
     from ..data.builtin import open_dataset
-    from ..features import FeatureSpec, split_holdout
+    from ..features import split_holdout
     from ..paths import checkpoint_folder
     from .fitting import fit_models
 
@@ -70,10 +77,7 @@ def train_gestures(cfg: DictConfig, progress: Callable[[str], None] | None = Non
     if not isinstance(pooled, bool):
         raise ConfigError(f"pooled must be true or false, got {pooled!r}")
     gestures = resolve_gestures(dataset, cfg.gesture, pooled=pooled)
-    try:
-        spec = FeatureSpec(**cfg.features)
-    except (TypeError, ValueError) as exc:
-        raise ConfigError(f"features: {exc}") from None
+    spec = features_config(cfg)
     train_idx, test_idx = split_holdout(dataset, cfg.data.holdout)
     params = OmegaConf.to_container(cfg.model.params, resolve=True)
     trainer = OmegaConf.to_container(cfg.trainer, resolve=True)

@@ -8,16 +8,23 @@ import numpy as np
 from ..data.dataset import Dataset
 from ..dynamics import GestureModel, Standardizer, TrainData, model_class, new_run_id, transition_pairs
 from ..errors import ConfigError, SmashgError
-from ..features import FeatureSpec
-from ..features import dataset_states
-
-# label matching lives in .labels; re-exported here for older imports
-from ..labels import ALL, normalize_label, resolve_gestures, resolve_label  # noqa: E402,F401
+from ..features import FeatureSpec, dataset_states
+from ..labels import ALL
 
 
 STANDARDIZER_DEFAULTS = {"per": "shared", "fit_on": "frames", "constant": "fix"}
 #: the study's code: a StandardScaler per gesture, fitted on the inputs of its pairs
 STUDY_STANDARDIZER = {"per": "label", "fit_on": "inputs", "constant": "sklearn"}
+
+
+def new_dynamics(model_name: str, params: dict | None = None):
+    """A fresh :class:`~smashg_torch.dynamics.DynamicsModel` of the registered ``model_name``;
+    an unknown model or bad hyperparameters (unknown, out of range) raise a one-line ConfigError."""
+    cls = model_class(model_name)
+    try:
+        return cls(**(params or {}))
+    except TypeError as exc:
+        raise ConfigError(f"model {model_name!r}: bad parameters ({exc})") from None
 
 
 def standardizer_settings(settings: dict | None) -> dict:
@@ -70,7 +77,7 @@ def fit_models(
     :data:`STUDY_STANDARDIZER` is the study's code. All models of one call share one ``run_id``.
     """
     st = standardizer_settings(standardizer)
-    cls = model_class(model_name)
+    model_class(model_name)  # an unknown model fails before anything is fitted
     spec = spec if dataset.kind == "hand" else None
     states = dataset_states(dataset, spec)
     train_idx = list(range(len(dataset.clips))) if train_idx is None else list(train_idx)
@@ -86,10 +93,7 @@ def fit_models(
         if settings.get("log_dir"):  # "{gesture}" in the folder name is filled in per model
             settings["log_dir"] = str(settings["log_dir"]).replace("{gesture}", g)
         data = TrainData.from_trajectories([std.transform(states[i]) for i in idx], trainer=settings)
-        try:
-            dyn = cls(**(model_params or {}))
-        except TypeError as exc:
-            raise ConfigError(f"model {model_name!r}: bad parameters ({exc})") from None
+        dyn = new_dynamics(model_name, model_params)
         dyn.fit(data)
         info = {
             "train_clips": [dataset.clips[i].name for i in idx],
