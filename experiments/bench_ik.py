@@ -190,7 +190,7 @@ def render_rates(model, clip) -> list[dict]:
     side-by-side video (skeleton, mesh, H.264 encoding)."""
     import tempfile
 
-    from smashg_torch.rendering.errors import RenderError
+    from smashg_torch.errors import RenderError
     from smashg_torch.rendering.mesh import MeshRenderer
     from smashg_torch.rendering.pipeline import render_sequence
 

@@ -23,7 +23,7 @@ from smashg_torch.analysis import validity as V  # noqa: E402
 from smashg_torch.data.builtin import open_dataset  # noqa: E402
 from smashg_torch.data.dataset import Clip  # noqa: E402
 from smashg_torch.dynamics import GestureModel, Standardizer  # noqa: E402
-from smashg_torch.analysis.evaluation import recognise  # noqa: E402
+from smashg_torch.analysis.recognition import recognise  # noqa: E402
 from smashg_torch.features import split_holdout  # noqa: E402
 from smashg_torch.synthesis import synthesize  # noqa: E402
 from smashg_torch.dynamics.fitting import fit_models  # noqa: E402

@@ -11,3 +11,7 @@ class DatasetError(SmashgError):
 
 class ConfigError(SmashgError):
     """A configuration value is unknown or out of range."""
+
+
+class RenderError(SmashgError):
+    """A mesh, keypoints, backend or output that cannot be rendered or written."""

@@ -19,7 +19,8 @@ from tqdm.auto import tqdm
 
 from . import __version__
 from .analysis import plots
-from .analysis.evaluation import clip_metrics, recognise
+from .analysis.evaluation import clip_metrics
+from .analysis.recognition import recognise
 from .data.builtin import open_dataset
 from .data.dataset import save_dataset
 from .dynamics.fitting import fit_models

@@ -80,7 +80,7 @@ def check_options(model_name: str, params: dict | None, k, recognition: str) -> 
     if recognition not in RECOGNITION:
         raise ConfigError(f"unknown recognition {recognition!r}; choose one of {', '.join(RECOGNITION)}")
     from ..dynamics.fitting import new_dynamics
-    from .evaluation import has_likelihood
+    from .recognition import has_likelihood
 
     cls = type(new_dynamics(model_name, params))  # bad hyperparameters fail here, before any fold is fitted
     likely = has_likelihood(cls)
@@ -155,7 +155,8 @@ def cross_validate(
 
     from tqdm.auto import tqdm
 
-    from .evaluation import clip_metrics, confusion_matrix, end_states, first_frame_rollout, horizon_errors, recognise_by, settling
+    from .evaluation import clip_metrics, end_states, first_frame_rollout, horizon_errors, settling
+    from .recognition import confusion_matrix, recognise_by
     from ..features import FeatureSpec
     from ..dynamics.fitting import fit_models
 

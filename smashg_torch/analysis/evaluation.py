@@ -135,25 +135,12 @@ def clip_metrics(model: GestureModel, clip: Clip, rollout_from: tuple[int, np.nd
     return out
 
 
-def one_step_score(model: GestureModel, clip: Clip) -> float:
-    """Mean squared one-step residual in standardised units (lower = explained better)."""
-    z = model.standardizer.transform(clip_states(clip, FeatureSpec(**model.feature_spec) if model.feature_spec else None))
-    ok = np.isfinite(z).all(axis=1)
-    pair = ok[:-1] & ok[1:]
-    return float(((model.step(z[:-1][pair]) - z[1:][pair]) ** 2).mean())
-
-
-def recognise(models: dict[str, GestureModel], clip: Clip) -> tuple[str, dict[str, float]]:
-    """The gesture whose model has the lowest one-step score on ``clip``, and all scores."""
-    scores = {g: one_step_score(m, clip) for g, m in models.items()}
-    return min(scores, key=scores.get), scores
-
-
 # ---------------------------------------------------------------------------------------
-# Multi-step errors, likelihood-based recognition and confusion matrices (cross-validation)
+# Multi-step errors (cross-validation)
 
 
-def _standardised_states(model: GestureModel, clip: Clip) -> np.ndarray:
+def standardised_states(model: GestureModel, clip: Clip) -> np.ndarray:
+    """(T, D) states of ``clip`` in ``model``'s standardised space (NaN rows where masked)."""
     spec = FeatureSpec(**model.feature_spec) if model.feature_spec else None
     return model.standardizer.transform(clip_states(clip, spec))
 
@@ -166,7 +153,7 @@ def horizon_errors(model: GestureModel, clip: Clip, k: int = 5) -> np.ndarray:
         raise SmashgError(f"k must be >= 1, got {k}")
     k = int(k)
     frames = _Frames(model)
-    z = _standardised_states(model, clip)
+    z = standardised_states(model, clip)
     ok = np.isfinite(z).all(axis=1)
     if len(z) <= k:
         return np.full(k, np.nan)
@@ -184,50 +171,6 @@ def horizon_errors(model: GestureModel, clip: Clip, k: int = 5) -> np.ndarray:
 def k_step_error(model: GestureModel, clip: Clip, k: int = 5) -> float:
     """Mean error ``k`` steps ahead from every valid start (see :func:`horizon_errors`)."""
     return float(horizon_errors(model, clip, k)[-1])
-
-
-def has_likelihood(model) -> bool:
-    """Whether a model (a GestureModel, a dynamics model or its class) offers
-    ``log_likelihood(X, Y) -> (N,)``."""
-    dyn = getattr(model, "dynamics", model)
-    return callable(getattr(dyn, "log_likelihood", None))
-
-
-def log_likelihood_score(model: GestureModel, clip: Clip) -> float:
-    """Mean log-likelihood per valid pair ``log p(z[t+1] | z[t])`` under the model, in the
-    (shared) standardised space (higher = explained better)."""
-    if not has_likelihood(model):
-        raise SmashgError(f"model {model.dynamics.name!r} has no log-likelihood; use recognition by one-step error")
-    z = _standardised_states(model, clip)
-    ok = np.isfinite(z).all(axis=1)
-    pair = ok[:-1] & ok[1:]
-    ll = np.asarray(model.dynamics.log_likelihood(z[:-1][pair], z[1:][pair]), dtype=np.float64)
-    return float(ll.mean())
-
-
-RECOGNITION_METHODS = ("one_step", "likelihood")
-
-
-def recognise_by(models: dict[str, GestureModel], clip: Clip, method: str = "one_step") -> tuple[str, dict[str, float]]:
-    """The gesture whose model explains ``clip`` best, and every model's score:
-    ``one_step`` -- lowest mean squared one-step residual (as :func:`recognise`);
-    ``likelihood`` -- highest mean log-likelihood (models with ``log_likelihood`` only)."""
-    if method == "one_step":
-        return recognise(models, clip)
-    if method != "likelihood":
-        raise SmashgError(f"unknown recognition method {method!r}; choose one of {', '.join(RECOGNITION_METHODS)}")
-    scores = {g: log_likelihood_score(m, clip) for g, m in models.items()}
-    finite = {g: s for g, s in scores.items() if np.isfinite(s)}
-    return (max(finite, key=finite.get) if finite else next(iter(scores))), scores
-
-
-def confusion_matrix(pairs, labels: list[str]) -> np.ndarray:
-    """(L, L) counts from ``(true, predicted)`` pairs: row = true label, column = predicted."""
-    index = {g: i for i, g in enumerate(labels)}
-    out = np.zeros((len(labels), len(labels)), dtype=int)
-    for true, pred in pairs:
-        out[index[true], index[pred]] += 1
-    return out
 
 
 #: how many times a clip's length the long rollout of :func:`settling` runs

@@ -1,21 +1,91 @@
-"""Gesture recognition figure: the confusion matrix of held-out clips (matplotlib, PNG)."""
+"""Recognising a gesture by how well each gesture's model explains a clip, and the confusion figure.
+
+In: one trained model per gesture and a clip. Out: the recognised gesture and every model's
+score -- lowest mean squared one-step residual (:func:`recognise`), or highest mean
+log-likelihood for models that have one (:func:`recognise_by`) --, confusion matrices of
+(true, recognised) pairs, and their heat map (:func:`plot_confusion`, matplotlib, PNG).
+"""
 from __future__ import annotations
 
 import os
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+from ..data.dataset import Clip
+from ..dynamics import GestureModel
+from ..errors import SmashgError
+from ..fileio import atomic_write
+from .evaluation import standardised_states
 
-from ..fileio import atomic_write  # noqa: E402
+
+def one_step_score(model: GestureModel, clip: Clip) -> float:
+    """Mean squared one-step residual in standardised units (lower = explained better)."""
+    z = standardised_states(model, clip)
+    ok = np.isfinite(z).all(axis=1)
+    pair = ok[:-1] & ok[1:]
+    return float(((model.step(z[:-1][pair]) - z[1:][pair]) ** 2).mean())
+
+
+def recognise(models: dict[str, GestureModel], clip: Clip) -> tuple[str, dict[str, float]]:
+    """The gesture whose model has the lowest one-step score on ``clip``, and all scores."""
+    scores = {g: one_step_score(m, clip) for g, m in models.items()}
+    return min(scores, key=scores.get), scores
+
+
+
+def has_likelihood(model) -> bool:
+    """Whether a model (a GestureModel, a dynamics model or its class) offers
+    ``log_likelihood(X, Y) -> (N,)``."""
+    dyn = getattr(model, "dynamics", model)
+    return callable(getattr(dyn, "log_likelihood", None))
+
+
+def log_likelihood_score(model: GestureModel, clip: Clip) -> float:
+    """Mean log-likelihood per valid pair ``log p(z[t+1] | z[t])`` under the model, in the
+    (shared) standardised space (higher = explained better)."""
+    if not has_likelihood(model):
+        raise SmashgError(f"model {model.dynamics.name!r} has no log-likelihood; use recognition by one-step error")
+    z = standardised_states(model, clip)
+    ok = np.isfinite(z).all(axis=1)
+    pair = ok[:-1] & ok[1:]
+    ll = np.asarray(model.dynamics.log_likelihood(z[:-1][pair], z[1:][pair]), dtype=np.float64)
+    return float(ll.mean())
+
+
+RECOGNITION_METHODS = ("one_step", "likelihood")
+
+
+def recognise_by(models: dict[str, GestureModel], clip: Clip, method: str = "one_step") -> tuple[str, dict[str, float]]:
+    """The gesture whose model explains ``clip`` best, and every model's score:
+    ``one_step`` -- lowest mean squared one-step residual (as :func:`recognise`);
+    ``likelihood`` -- highest mean log-likelihood (models with ``log_likelihood`` only)."""
+    if method == "one_step":
+        return recognise(models, clip)
+    if method != "likelihood":
+        raise SmashgError(f"unknown recognition method {method!r}; choose one of {', '.join(RECOGNITION_METHODS)}")
+    scores = {g: log_likelihood_score(m, clip) for g, m in models.items()}
+    finite = {g: s for g, s in scores.items() if np.isfinite(s)}
+    return (max(finite, key=finite.get) if finite else next(iter(scores))), scores
+
+
+def confusion_matrix(pairs, labels: list[str]) -> np.ndarray:
+    """(L, L) counts from ``(true, predicted)`` pairs: row = true label, column = predicted."""
+    index = {g: i for i, g in enumerate(labels)}
+    out = np.zeros((len(labels), len(labels)), dtype=int)
+    for true, pred in pairs:
+        out[index[true], index[pred]] += 1
+    return out
 
 
 def plot_confusion(matrix, labels: list[str], path: str | os.PathLike, title: str = "") -> Path:
     """Counts ``matrix[true, predicted]`` as a heat map, each cell annotated with its count
     (and the row's share of it); rows are the true gestures. Written atomically to ``path``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
     m = np.asarray(matrix, dtype=float)
     rows = m.sum(axis=1, keepdims=True)
     share = np.divide(m, rows, out=np.zeros_like(m), where=rows > 0)

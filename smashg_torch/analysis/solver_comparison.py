@@ -28,7 +28,7 @@ the training frames):
 :func:`compare_checkpoint` is ``python -m smashg_torch.compare``: a trained checkpoint's
 starts (as in ``rollout``) through :func:`run_comparison`, written whole to OUT as
 ``compare.csv``, ``compare.md``, ``compare.json`` and per solver ``speeds_<solver>.png``
-(:func:`~smashg_torch.analysis.solvers.plot_solver_speeds`).
+(:func:`~smashg_torch.analysis.solver_plots.plot_solver_speeds`).
 """
 from __future__ import annotations
 
@@ -391,7 +391,7 @@ def compare_checkpoint(s: ComparisonSettings, command: str) -> CheckpointCompari
         "time_unit": "one frame of the training data", "jitter_unit": "standardised units^2 per unit time^4 (squared acceleration)",
         "rows": c.rows,
     }
-    from .solvers import plot_solver_speeds, top_features
+    from .solver_plots import plot_solver_speeds, top_features
 
     by_label = setup.frames_by_label()
     feature = int(top_features(train_z, 1)[0])

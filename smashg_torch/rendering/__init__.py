@@ -11,7 +11,7 @@ or meshes already posed. Out: an H.264 mp4, a GIF and/or PNG frames, written all
 - :func:`plan_render`, :func:`run_render` (:mod:`.job`): one input path rendered as the command asks.
 """
 from .camera import Camera, fit_camera
-from .errors import RenderError
+from ..errors import RenderError
 from .job import DEFAULT_FPS, RenderJob, parse_size, plan_render, run_render
 from .mesh import BACKENDS, MeshRenderer
 from .pipeline import RenderResult, fit_clip, render_clip_video, render_poses_video, render_sequence

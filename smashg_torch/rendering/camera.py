@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import RenderError
+from ..errors import RenderError
 
 
 @dataclass

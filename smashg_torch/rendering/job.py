@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ..cli import check_writable
-from .errors import RenderError
+from ..errors import RenderError
 from .mesh import BACKENDS, MeshRenderer
 from .pipeline import RenderResult, fit_clip, poses_mesh, render_sequence
 from .video import check_outputs

@@ -17,7 +17,7 @@ import sys
 import numpy as np
 
 from .camera import Camera, fit_camera
-from .errors import RenderError
+from ..errors import RenderError
 
 BACKENDS = ("auto", "egl", "osmesa", "matplotlib")
 GL_BACKENDS = ("egl", "osmesa")

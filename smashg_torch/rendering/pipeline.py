@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from ..layout import NUM_KEYPOINTS
-from .errors import RenderError
+from ..errors import RenderError
 from .mesh import MeshRenderer, check_size
 from .skeleton import put_label, render_skeleton, side_by_side
 from .video import VideoOutputs, check_outputs

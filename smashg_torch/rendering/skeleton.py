@@ -6,7 +6,7 @@ import numpy as np
 
 from ..layout import BONES, FINGER_KEYPOINTS, FINGERS, NUM_KEYPOINTS
 from .camera import Camera
-from .errors import RenderError
+from ..errors import RenderError
 from .mesh import BACKGROUND
 
 #: RGB colour of each finger's bones and keypoints (the wrist and palm are grey)

@@ -18,7 +18,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .errors import RenderError
+from ..errors import RenderError
 
 _FRAME_NAME = re.compile(r"frame_\d+\.png")
 FRAME_PATTERN = "frame_{:05d}.png"

@@ -140,7 +140,7 @@ def run_rollouts(s: RolloutSettings, command: str) -> Rollouts:
             folder = tmp / g if several else tmp
             save_dataset(ds, folder / "trajectories")
             if plot is not None:
-                from ..analysis.solvers import plot_rollout
+                from ..analysis.solver_plots import plot_rollout
 
                 plot_rollout(*plot[0], folder / "rollout.png", **plot[1])
             config["wall_seconds"] = time.perf_counter() - t_start

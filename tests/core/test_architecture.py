@@ -70,12 +70,22 @@ def test_every_stage_package_says_what_comes_in_and_goes_out():
         assert doc and re.search(r"\bIn\b.*\bOut\b", doc, re.S), f"{init.relative_to(ROOT)}: docstring needs In: ... Out: ..."
 
 
+def page_modules(page: str) -> set[str]:
+    """Modules the page places: ``pkg/name.py`` anywhere, and a bare ``name.py`` in a table row
+    of package ``pkg/`` (a row that starts with ``| `pkg/` ``) counts as ``pkg/name.py``."""
+    named = set()
+    for line in page.splitlines():
+        row = re.match(r"\|\s*`(\w+)/`", line)
+        for name in re.findall(r"`([\w/]+\.py)`", line):
+            named.add(f"{row.group(1)}/{name}" if row and "/" not in name else name)
+    return named
+
+
 def test_the_architecture_page_matches_the_tree():
     page = (ROOT / "docs" / "architecture.md").read_text()
-    named = set(re.findall(r"[\w/]+\.py", page))
+    named = page_modules(page)
     modules = {p.relative_to(PKG).as_posix() for p in PKG.rglob("*.py") if p.name != "__init__.py"}
     missing = sorted(m for m in modules if m not in named)
-    stale = sorted(n for n in named if n.startswith(tuple(d.name + "/" for d in PKG.iterdir() if d.is_dir()))
-                   and n not in modules)
+    stale = sorted(n for n in named if n not in modules and not n.startswith(("tests/", "experiments/", "tools/")))
     assert not missing, f"modules the page does not place: {missing}"
     assert not stale, f"the page names modules that do not exist: {stale}"
