@@ -27,6 +27,10 @@ features:               # the feature transform for hand clips (ignored for stat
   rotation: euler       # euler | 6d
   include_root: false
 
+state:                  # what the dynamics learn about each frame
+  order: 1              # 1: the features (positions) | 2: positions and velocities v[t] = x[t+1] - x[t],
+                        # a second-order field (dx/dt = v, dv/dt learnt); rollouts still return positions
+
 trainer:
   progress: false       # no Lightning bar per fitted model (the folds have their own)
 

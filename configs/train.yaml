@@ -27,6 +27,10 @@ features:               # the feature transform for hand clips (ignored for stat
   rotation: euler       # euler (3 values) | 6d (6 values, no gimbal lock)
   include_root: false   # append the wrist position (3 values)
 
+state:                  # what the dynamics learn about each frame
+  order: 1              # 1: the features (positions) | 2: positions and velocities v[t] = x[t+1] - x[t],
+                        # a second-order field (dx/dt = v, dv/dt learnt); rollouts still return positions
+
 hydra:
   run:
     dir: runs/train/${now:%Y-%m-%d_%H-%M-%S}

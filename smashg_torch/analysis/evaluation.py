@@ -11,7 +11,8 @@ from ..data.dataset import Clip
 from ..dynamics import GestureModel
 from ..errors import SmashgError
 from ..features import FeatureSpec
-from ..features import clip_states, states_to_keypoints
+from ..features import states_to_keypoints
+from ..dynamics.second_order import model_clip_states, model_positions
 from ..synthesis import Synthesis, first_valid, rollout
 
 
@@ -41,7 +42,7 @@ class _Frames:
         self.spec = FeatureSpec(**model.feature_spec) if model.feature_spec else None
 
     def __call__(self, z: np.ndarray) -> np.ndarray:
-        raw = self.model.standardizer.inverse(z)
+        raw = model_positions(self.model, self.model.standardizer.inverse(z))  # a second-order state's positions
         if self.spec is None:
             return raw
         k = states_to_keypoints(raw, self.spec)
@@ -59,8 +60,7 @@ def first_frame_rollout(model: GestureModel, clip: Clip) -> tuple[int, np.ndarra
     """``(t0, z)``: the clip's first valid frame ``t0`` and the study's map rolled out from it,
     as many steps as the clip has after it -- ``z`` (T - t0, D) standardised, ``z[0]`` the
     true frame -- the rollout that :func:`clip_metrics` scores."""
-    spec = FeatureSpec(**model.feature_spec) if model.feature_spec else None
-    z = model.standardizer.transform(clip_states(clip, spec))
+    z = standardised_states(model, clip)
     t0 = first_valid(z)
     traj = rollout(model, z[t0][None], steps=len(z) - 1 - t0)[0] if len(z) - 1 > t0 else z[t0][None]
     return t0, traj
@@ -74,7 +74,7 @@ def rollout_clip(model: GestureModel, clip: Clip, t0: int, traj: np.ndarray, mod
     are not finite (a diverged rollout) are masked invalid. ``provenance`` is added to its own."""
     spec = FeatureSpec(**model.feature_spec) if model.feature_spec else None
     with np.errstate(all="ignore"):
-        raw = model.standardizer.inverse(traj)
+        raw = model_positions(model, model.standardizer.inverse(traj))  # positions (order 2: without the velocities)
         keypoints = None
         if spec is not None:
             root = None if spec.include_root else np.broadcast_to(clip.keypoints[t0, 0], raw.shape[:1] + (3,))
@@ -107,7 +107,7 @@ def clip_metrics(model: GestureModel, clip: Clip, rollout_from: tuple[int, np.nd
       frame against it.
     """
     frames = _Frames(model)
-    z = model.standardizer.transform(clip_states(clip, frames.spec))
+    z = standardised_states(model, clip)
     ok = np.isfinite(z).all(axis=1)
     pair = ok[:-1] & ok[1:]
     x, y = z[:-1][pair], z[1:][pair]
@@ -140,9 +140,9 @@ def clip_metrics(model: GestureModel, clip: Clip, rollout_from: tuple[int, np.nd
 
 
 def standardised_states(model: GestureModel, clip: Clip) -> np.ndarray:
-    """(T, D) states of ``clip`` in ``model``'s standardised space (NaN rows where masked)."""
-    spec = FeatureSpec(**model.feature_spec) if model.feature_spec else None
-    return model.standardizer.transform(clip_states(clip, spec))
+    """(T, D) states of ``clip`` in ``model``'s standardised space (NaN rows where masked; for a
+    second-order model the positions and velocities, NaN where the velocity is undefined)."""
+    return model.standardizer.transform(model_clip_states(model, clip))
 
 
 def horizon_errors(model: GestureModel, clip: Clip, k: int = 5) -> np.ndarray:
@@ -189,7 +189,7 @@ def settling(model: GestureModel, clip: Clip, end_z: np.ndarray, factor: int = S
       (0 for a rollout that has come to rest).
     """
     frames = _Frames(model)
-    z = model.standardizer.transform(clip_states(clip, frames.spec))
+    z = standardised_states(model, clip)
     t0 = first_valid(z)
     n = max(len(z) - 1 - t0, 1)
     with np.errstate(all="ignore"):
@@ -204,10 +204,9 @@ def settling(model: GestureModel, clip: Clip, end_z: np.ndarray, factor: int = S
 
 def end_states(model: GestureModel, clips: list[Clip]) -> np.ndarray:
     """(M, D) standardised last valid frames of ``clips`` (the real end poses)."""
-    spec = FeatureSpec(**model.feature_spec) if model.feature_spec else None
     out = []
     for c in clips:
-        z = model.standardizer.transform(clip_states(c, spec))
+        z = standardised_states(model, c)
         ok = np.flatnonzero(np.isfinite(z).all(axis=1))
         out.append(z[ok[-1]])
     return np.stack(out)

@@ -131,6 +131,11 @@ def consistency(model, z: np.ndarray) -> float:
     if not len(z):
         return float("nan")
     std = model.standardizer
+    if getattr(model, "order", 1) == 2:  # a second-order state: its position half
+        from ..dynamics import Standardizer
+
+        d = model.dim // 2
+        z, std = z[:, :d], Standardizer(std.mean[:d], std.scale[:d], std.fixed[:d])
     with np.errstate(all="ignore"):
         try:
             back = std.transform(encode(decode(std.inverse(z), spec), spec))

@@ -223,6 +223,14 @@ class DynamicsModel:
         with torch.no_grad():
             return self._field.f(torch.as_tensor(np.asarray(Z, dtype=np.float64))).numpy()
 
+    def step_variance(self, Z: np.ndarray, observation_noise: bool = True) -> np.ndarray | None:
+        """Optional posterior hook: (N, D) variance of the one-step transition ``z[t+1] - z[t]``
+        at the standardised states ``Z`` (with ``observation_noise``: of an observed step, the
+        predictive), or None for a model without a posterior (the default). Models that give
+        one can be sampled (:mod:`smashg_torch.synthesis.posterior`) and calibrated
+        (:mod:`smashg_torch.analysis.calibration`)."""
+        return None
+
     def params(self) -> dict:
         """JSON-able hyperparameters; ``cls(**params())`` rebuilds an unfitted twin."""
         raise NotImplementedError
@@ -252,6 +260,27 @@ class GestureModel:
     #: the training run this model came from (shared by the models of one ``fit_models`` /
     #: ``train`` run); None for a checkpoint saved before run ids were recorded
     run_id: str | None = None
+    #: the state's order: 1 = positions (features or states), 2 = positions and their velocities
+    #: (:mod:`smashg_torch.dynamics.second_order`; the field's position half is the velocity)
+    order: int = 1
+
+    @property
+    def position_dim(self) -> int:
+        """Dimension of the positions (features or states): ``dim`` for order 1, half of it for 2."""
+        return self.dim // self.order
+
+    def clip_states(self, clip) -> "np.ndarray":
+        """(T, dim) raw states of ``clip`` in this model's state (its features, and for order 2
+        their velocities); NaN rows where undefined."""
+        from .second_order import model_clip_states
+
+        return model_clip_states(self, clip)
+
+    def positions(self, raw):
+        """(..., dim) raw states -> (..., position_dim) positions (features or states)."""
+        from .second_order import positions
+
+        return positions(raw, self.order)
 
     @property
     def dim(self) -> int:
@@ -260,6 +289,10 @@ class GestureModel:
     def f(self, Z: np.ndarray) -> np.ndarray:
         """(N, D) -> (N, D) residuals; 0 on the standardiser's fixed features."""
         out = self.dynamics.f(Z)
+        if self.order == 2:
+            from .second_order import second_order_f
+
+            out = second_order_f(out, Z, self.standardizer.mean, self.standardizer.scale)
         if self.standardizer.fixed.any():
             out = out * self.standardizer.free
         return out
@@ -281,6 +314,10 @@ class GestureModel:
         """The vector field ``dz/dt = f(z)`` as a torch module (cached)."""
         if getattr(self, "_field", None) is None:
             field = self.dynamics.field()
+            if self.order == 2:
+                from .second_order import SecondOrderField
+
+                field = SecondOrderField(field, self.standardizer.mean, self.standardizer.scale)
             if self.standardizer.fixed.any():
                 from .field import MaskedField
 
@@ -316,6 +353,7 @@ class GestureModel:
             "gesture": self.gesture,
             "run_id": self.run_id,
             "dim": self.dim,
+            "order": self.order,
             "feature_spec": self.feature_spec,
             "info": self.info,
         }
@@ -391,7 +429,11 @@ def load_model(folder: str | os.PathLike) -> GestureModel:
     except (TypeError, ValueError, IndexError, SmashgError) as exc:
         raise SmashgError(f"{arr_path}: the model arrays do not fit the model ({exc})") from None
     std = Standardizer(mean=mean, scale=scale, fixed=fixed)
-    model = GestureModel(dyn, std, meta["gesture"], meta.get("feature_spec"), meta.get("info") or {}, meta.get("run_id"))
+    order = meta.get("order", 1)  # checkpoints saved before the order was recorded are first order
+    if isinstance(order, bool) or order not in (1, 2) or len(mean) % order:
+        raise SmashgError(f"{meta_path}: 'order' must be 1 or 2 (2 needs an even dimension), got {order!r} for dimension {len(mean)}")
+    model = GestureModel(dyn, std, meta["gesture"], meta.get("feature_spec"), meta.get("info") or {}, meta.get("run_id"),
+                         int(order))
     try:  # one step from the origin: arrays of the wrong shape fail here, not in the middle of a command
         step = np.asarray(model.f(np.zeros((1, std.dim))))
     except Exception as exc:  # shape mismatches surface as many types (torch, numpy, scikit-learn)

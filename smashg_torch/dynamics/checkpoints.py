@@ -37,6 +37,14 @@ def features_config(cfg: DictConfig):
         raise ConfigError(f"features: {exc}") from None
 
 
+def order_config(cfg: DictConfig) -> int:
+    """The config's ``state.order`` (1 when the config has no ``state``; a bad value is a ConfigError)."""
+    from .second_order import check_order
+
+    state = cfg.get("state")
+    return check_order(1 if state is None else state.get("order", 1))
+
+
 def check_model_params(name: str, params: dict | None) -> None:
     """Bad hyperparameters (unknown, out of range) and an unsafe model name fail before the data is opened."""
     from ..paths import check_name
@@ -53,6 +61,7 @@ def preflight(cfg: DictConfig) -> None:
     from .lightning import trainer_settings
 
     check_output_folder(cfg.checkpoint_dir, "checkpoint_dir")
+    order_config(cfg)
     trainer_settings(OmegaConf.to_container(cfg.trainer, resolve=True))
     check_model_params(cfg.model.name, OmegaConf.to_container(cfg.model.params, resolve=True))
 
@@ -86,7 +95,7 @@ def train_gestures(cfg: DictConfig, progress: Callable[[str], None] | None = Non
     # every checkpoint folder is checked (safe names, inside checkpoint_dir) before anything is trained or written
     folders = {g: checkpoint_folder(cfg.checkpoint_dir, g, cfg.model.name) for g in gestures}
     models = fit_models(dataset, gestures, cfg.model.name, params, spec, train_idx, progress=progress, trainer=trainer,
-                        standardizer=standardizer_config(cfg))
+                        standardizer=standardizer_config(cfg), order=order_config(cfg))
     out = {}
     for g, model in models.items():
         folder = folders[g]

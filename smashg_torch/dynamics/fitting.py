@@ -66,6 +66,7 @@ def fit_models(
     progress=None,
     trainer: dict | None = None,
     standardizer: dict | None = None,
+    order: int = 1,
 ) -> dict[str, GestureModel]:
     """Fit a model per gesture on the training clips ``train_idx`` (default: all).
 
@@ -75,11 +76,16 @@ def fit_models(
     "all" model then gets its own, on all its clips), ``fit_on`` and ``constant`` choose what
     it is fitted on and how constant features are treated (:func:`fit_standardizer`).
     :data:`STUDY_STANDARDIZER` is the study's code. All models of one call share one ``run_id``.
+    ``order=2`` learns the second-order state (positions and velocities,
+    :mod:`smashg_torch.dynamics.second_order`); the standardiser is then fitted on it.
     """
+    from .second_order import check_order, order_states
+
+    order = check_order(order)
     st = standardizer_settings(standardizer)
     model_class(model_name)  # an unknown model fails before anything is fitted
     spec = spec if dataset.kind == "hand" else None
-    states = dataset_states(dataset, spec)
+    states = [order_states(s, order) for s in dataset_states(dataset, spec)]
     train_idx = list(range(len(dataset.clips))) if train_idx is None else list(train_idx)
     shared = fit_standardizer([states[i] for i in train_idx], st) if st["per"] == "shared" else None
     models = {}
@@ -101,8 +107,9 @@ def fit_models(
             "dataset": str(dataset.root) if dataset.root else None,
             "labels": list(dataset.labels),
             "standardizer": st,
+            "order": order,
         }
-        models[g] = GestureModel(dyn, std, g, spec.to_dict() if spec else None, info, run_id)
+        models[g] = GestureModel(dyn, std, g, spec.to_dict() if spec else None, info, run_id, order)
         if progress is not None:
             progress(g)
     return models

@@ -14,6 +14,7 @@ from ..dynamics import GestureModel
 from ..errors import SmashgError
 from ..features import FeatureSpec
 from ..features import clip_states, states_to_keypoints
+from ..dynamics.second_order import model_clip_states, model_positions
 
 
 def rollout(model: GestureModel, z0: np.ndarray, steps: int = 30, delta: float = 1.0) -> np.ndarray:
@@ -49,6 +50,7 @@ class Synthesis:
     solver: str = "map"
     noise: str = "free"
     project: str = "none"
+    sample: str = "mean"
 
     def to_dataset(self, fps: float = 15.0, model_name: str = "") -> Dataset:
         clips = []
@@ -56,7 +58,7 @@ class Synthesis:
             mask = np.ones(self.z.shape[1], dtype=bool)
             prov = {"source": "synthesis", "model": model_name, "gesture": self.gesture, "delta": self.delta,
                     "sigma": self.sigma, "seed": self.seed, "solver": self.solver, "noise": self.noise, "project": self.project,
-                    "start_clip": self.starts[i]}
+                    "sample": self.sample, "start_clip": self.starts[i]}
             extra = {"states_std": self.z[i]}
             if self.keypoints is not None:
                 extra["features"] = self.states[i]
@@ -128,6 +130,7 @@ def synthesize(
     atol: float = 1e-9,
     noise: str = "free",
     project: str = "none",
+    sample: str = "mean",
 ) -> Synthesis:
     """``n`` trajectories: start i is the first valid frame of ``start_clips[i % len]`` plus
     noise of size ``sigma`` in standardised units (:func:`start_noise`, ``noise`` free | span),
@@ -138,6 +141,10 @@ def synthesize(
     ``project="bones"`` (hand models): every output frame keeps the direction of each bone
     and takes its length from the start clip's own first frame (before the noise), so the
     hand's proportions cannot drift; ``states`` are then the projected hands' features.
+
+    ``sample="posterior"``: each step is drawn from the model's posterior
+    (:func:`~smashg_torch.synthesis.posterior.sample_rollout`, the same ``seed``'s generator
+    after the start noise) instead of following the mean field.
     """
     if not start_clips:
         raise SmashgError(f"no clip of gesture {model.gesture!r} to start from")
@@ -154,7 +161,7 @@ def synthesize(
     starts, z0, roots, lengths = [], [], [], []
     for i in range(n):
         clip = start_clips[i % len(start_clips)]
-        states = clip_states(clip, spec)
+        states = model_clip_states(model, clip)  # order 2: with the velocities
         t0 = first_valid(states)
         starts.append(clip.name)
         z0.append(model.standardizer.transform(states[t0]))
@@ -165,16 +172,23 @@ def synthesize(
             lengths.append(bone_lengths(clip.keypoints[t0]))
     span = None
     if noise == "span":
-        span = np.concatenate([model.standardizer.transform(clip_states(c, spec)) for c in start_clips])
+        span = np.concatenate([model.standardizer.transform(model_clip_states(model, c)) for c in start_clips])
         span = span[np.isfinite(span).all(axis=1)]
     z0 = np.stack(z0) + start_noise(model, n, sigma, rng, noise, span)
-    if solver == "map":
+    if sample != "mean":
+        from .posterior import check_posterior, check_sampling, sample_rollout
+
+        check_sampling(sample, solver)
+        check_posterior(model)
+        z = sample_rollout(model, z0, steps, delta, rng, solver)
+    elif solver == "map":
         z = rollout(model, z0, steps, delta)
     else:
         from ..dynamics import integrate
 
         z = integrate(model.field(), z0, steps, delta, solver, rtol, atol).detach().cpu().numpy()
-    raw = model.standardizer.inverse(z)
+    full = model.standardizer.inverse(z)
+    raw = model_positions(model, full)  # positions: a second-order state's first half
     keypoints = None
     if spec is not None:
         root = np.stack(roots)[:, None, :] if not spec.include_root else None
@@ -185,5 +199,6 @@ def synthesize(
             keypoints = project_bones(keypoints, np.stack(lengths))
             with np.errstate(all="ignore"):
                 raw = encode(keypoints, spec)
-            z = model.standardizer.transform(raw)
-    return Synthesis(z, raw, keypoints, starts, model.gesture, float(delta), float(sigma), int(seed), solver, noise, project)
+            z = model.standardizer.transform(raw if raw.shape[-1] == full.shape[-1] else
+                                             np.concatenate([raw, full[..., raw.shape[-1]:]], axis=-1))
+    return Synthesis(z, raw, keypoints, starts, model.gesture, float(delta), float(sigma), int(seed), solver, noise, project, sample)

@@ -23,6 +23,7 @@ from ..data.dataset import Clip, Dataset
 from ..dynamics import SOLVERS, GestureModel, load_model, model_class
 from ..errors import ConfigError, SmashgError
 from ..features import FeatureSpec, clip_states, states_to_keypoints
+from ..dynamics.second_order import model_clip_states, model_order
 from ..fileio import read_npz
 from ..labels import ALL, is_all, resolve_label
 from .instances import synthesize
@@ -134,10 +135,11 @@ def train_command(gesture: str, model: str, checkpoints: str, data: str) -> str:
 def check_compatible(model: GestureModel, dataset: Dataset, where: str) -> FeatureSpec | None:
     """The model's feature transform, after checking that it fits ``dataset`` and itself."""
     data_where = dataset.root or "the dataset"
+    order = model_order(model)  # a second-order state holds the positions and their velocities
     if model.feature_spec is None:
         if dataset.kind == "hand":
             raise SmashgError(f"{where} was trained on {model.dim}-D state trajectories, but {data_where} holds hand keypoints")
-        if dataset.dim != model.dim:
+        if dataset.dim * order != model.dim:
             raise SmashgError(f"{where} expects {model.dim}-D states, but {data_where} holds {dataset.dim}-D states")
         spec = None
     else:
@@ -147,7 +149,7 @@ def check_compatible(model: GestureModel, dataset: Dataset, where: str) -> Featu
             spec = FeatureSpec(**model.feature_spec)
         except (TypeError, ValueError) as exc:
             raise SmashgError(f"{where}: bad feature configuration {model.feature_spec} ({exc})") from None
-        if spec.dim != model.dim:
+        if spec.dim * order != model.dim:
             raise SmashgError(f"{where}: its feature configuration (rotation={spec.rotation}, include_root={spec.include_root}) "
                               f"gives {spec.dim} hand features but the model has dimension {model.dim}; retrain it")
     field_dim = getattr(model.field(), "dim", model.dim)
@@ -169,7 +171,7 @@ class Setup:
     start_source: str  # "train_clips" (the checkpoint's) or "dataset" (the gesture's clips); rollout adds "clips", "starts_file"
 
     def standardised(self, clips: list[Clip]) -> list[np.ndarray]:
-        return [self.model.standardizer.transform(clip_states(c, self.spec)) for c in clips]
+        return [self.model.standardizer.transform(model_clip_states(self.model, c)) for c in clips]
 
     def frames_by_label(self) -> dict[str, np.ndarray]:
         """Standardised frames of every clip of the dataset, per label (NaN rows dropped)."""
