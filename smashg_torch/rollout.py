@@ -49,7 +49,7 @@ import argparse
 from .cli import ArgumentParser, user_errors
 from .dynamics import SOLVERS
 from .fileio import command_line
-from .synthesis.run import RolloutSettings, run_rollouts, validity_line
+from .synthesis.run import RolloutSettings, add_sample_args, run_rollouts, validity_line
 from .synthesis.setup import MAX_DELTA, MAX_DURATION, MAX_N, MAX_SEED, MAX_STEPS, MAX_VALUES, MIN_TOL, add_setup_args
 
 LIMITS_HELP = (f"Limits (checked before any work): steps <= {MAX_STEPS} (raise with --max-steps), n <= {MAX_N}, "
@@ -68,6 +68,7 @@ def parse_args(argv=None):
     p.add_argument("--starts", default=None, metavar="FILE.npz",
                    help="start from the states in FILE.npz: raw states (N, D) or hand keypoints (N, 21, 3)")
     p.add_argument("--no-plot", action="store_true", help="write no rollout.png")
+    add_sample_args(p)
     p.add_argument("--noise", default="free", choices=("free", "span"),
                    help="start noise (size --sigma, standardised units): free = N(0, sigma^2) on every feature the "
                         "standardiser leaves free; span = along the directions the gesture's frames vary in (default: free)")

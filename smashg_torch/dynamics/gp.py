@@ -17,6 +17,11 @@ faster here, where memory traffic over the (D, N, N) arrays bounds a fit:
   its closed-form optimum (Titsias 2009) for the learned hyperparameters on all pairs;
 * ``auto``: exact up to ``max_exact`` pairs, variational above.
 
+Sampling: :meth:`GPDynamics.step_variance` is the posterior hook that
+:mod:`smashg_torch.synthesis.posterior` samples trajectories through (one step at a time from
+the predictive distribution of the next frame); :mod:`smashg_torch.analysis.calibration`
+checks its bands against held-out frames.
+
 The posterior mean is the vector field: :class:`GPField` evaluates it (and the predictive
 variance) in plain torch from buffers, so it integrates with torchdiffeq, differentiates and
 exports like any other field. Saving stores hyperparameters and training pairs (or inducing
@@ -665,6 +670,14 @@ class GPDynamics(DynamicsModel):
         """(N, D) posterior variance of the step at ``Z`` (with the noise: predictive)."""
         with torch.no_grad():
             return self._cached_field().variance(torch.as_tensor(np.asarray(Z, dtype=np.float64)), observation_noise).numpy()
+
+    def step_variance(self, Z: np.ndarray, observation_noise: bool = True) -> np.ndarray:
+        """The posterior hook of :class:`~smashg_torch.dynamics.base.DynamicsModel`: the GP's
+        (N, D) variance of the step at ``Z`` (:meth:`variance`). With ``observation_noise`` it is
+        the variance of the next real frame given the current one under the model the GP was
+        fitted as (``z[t+1] = z[t] + f(z[t]) + e``, ``f`` ~ GP, ``e`` Gaussian noise), which is
+        what :func:`~smashg_torch.synthesis.posterior.sample_rollout` draws each step from."""
+        return self.variance(Z, observation_noise)
 
     def log_likelihood(self, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
         """(N,) predictive log density of the observed next states ``Y`` given ``X`` (both

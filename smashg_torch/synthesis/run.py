@@ -30,6 +30,7 @@ from ..errors import ConfigError
 from ..fileio import check_out, staged_output, write_json
 from ..labels import ALL, is_all
 from .instances import synthesize
+from .posterior import add_sample_args, check_sampling  # noqa: F401 (add_sample_args: the rollout command's --sample)
 from .setup import (DEFAULT_CHECKPOINTS, DEFAULT_DATA, MAX_DELTA, MAX_DURATION, MAX_STEPS, Setup, check_model_name, check_positive,
                     check_solver, check_starts, check_steps, check_tolerance, check_values, load_setup, max_abs, named_clips,
                     open_data, read_start_clips, resolve_gesture_list)
@@ -66,6 +67,7 @@ class RolloutSettings:
     steps: int = 30
     rtol: float = 1e-7
     atol: float = 1e-9
+    sample: str = "mean"
 
 
 @dataclass
@@ -107,6 +109,7 @@ def check_settings(s: RolloutSettings) -> None:
     check_starts(5 if s.n is None else s.n, s.sigma, s.seed)
     check_tolerance("rtol", s.rtol)
     check_tolerance("atol", s.atol)
+    check_sampling(s.sample, s.solver)
     if s.n is not None:
         check_values(s.n, s.steps + 1, 1)
     if s.clips is not None and s.starts is not None:
@@ -181,7 +184,7 @@ def roll_gesture(setup: Setup, s: RolloutSettings, command: str, given: list[Cli
     check_values(n, s.steps + 1, model.dim)
     t0 = time.perf_counter()
     syn = synthesize(model, starts, n=n, sigma=s.sigma, steps=s.steps, delta=s.delta, seed=s.seed,
-                     solver=s.solver, rtol=s.rtol, atol=s.atol, noise=s.noise, project=s.project)
+                     solver=s.solver, rtol=s.rtol, atol=s.atol, noise=s.noise, project=s.project, sample=s.sample)
     seconds = time.perf_counter() - t0
     validity = None
     if syn.keypoints is not None and not s.no_validity and np.isfinite(syn.keypoints).all():
@@ -244,6 +247,7 @@ def roll_gesture(setup: Setup, s: RolloutSettings, command: str, given: list[Cli
         },
         "noise": syn.noise,
         "project": syn.project,
+        "sample": syn.sample,
         "validity": validity,
     }
     plot = None
