@@ -92,11 +92,13 @@ def plot_vector_fields(models: dict[str, GestureModel], pca: PCA, frames_by_labe
 
 def plot_synthesis(model: GestureModel, z: np.ndarray, pca: PCA, frames_by_label: dict[str, np.ndarray],
                    train_z: list[np.ndarray], feature_names: list[str], path, n_features: int = 6,
-                   keypoints: np.ndarray | None = None) -> Path:
+                   keypoints: np.ndarray | None = None, bands: bool = False) -> Path:
     """Figure 4: synthesised trajectories ``z`` (N, T, D) in the PCA plane, and the
     ``n_features`` features that vary most in the gesture's training clips over time; with
     the syntheses' ``keypoints`` (N, T, 21, 3), a last column draws their first and last hands
-    (so a broken hand shows)."""
+    (so a broken hand shows). ``bands``: ``z`` are samples (e.g. from the posterior,
+    :mod:`smashg_torch.synthesis.posterior`); the feature panels show their mean +- 2 standard
+    deviations per step as a band instead of each trajectory, and the plane their mean on top."""
     hands = keypoints is not None
     fig = plt.figure(figsize=(15 + 2.6 * hands, 6))
     cols = (n_features + 1) // 2
@@ -115,9 +117,13 @@ def plot_synthesis(model: GestureModel, z: np.ndarray, pca: PCA, frames_by_label
     _scatter(ax, pca, frames_by_label, alpha=0.2)
     for i, traj in enumerate(z):
         p = pca.transform(traj)
-        ax.plot(p[:, 0], p[:, 1], "-", color="k", lw=1.2, alpha=0.9, label="synthesised" if i == 0 else None)
+        ax.plot(p[:, 0], p[:, 1], "-", color="k", lw=0.6 if bands else 1.2, alpha=0.45 if bands else 0.9,
+                label=("posterior samples" if bands else "synthesised") if i == 0 else None)
         ax.plot(p[0, 0], p[0, 1], "o", color="k", ms=4)
-    ax.set_title(f"{len(z)} synthesised '{model.gesture}' trajectories (o = start)")
+    if bands:
+        pm = pca.transform(z.mean(axis=0))
+        ax.plot(pm[:, 0], pm[:, 1], "-", color="C3", lw=2.2, label="mean of the samples")
+    ax.set_title(f"{len(z)} {'sampled' if bands else 'synthesised'} '{model.gesture}' trajectories (o = start)")
     ax.set_xlabel("PC 1")
     ax.set_ylabel("PC 2")
     ax.legend(fontsize=7, markerscale=3)
@@ -127,11 +133,17 @@ def plot_synthesis(model: GestureModel, z: np.ndarray, pca: PCA, frames_by_label
         a = fig.add_subplot(gs[k % 2, 1 + k // 2])
         for t in train_z:
             a.plot(t[:, fi], color="0.7", lw=0.8)
-        for traj in z:
-            a.plot(traj[:, fi], color="C3", lw=1)
+        if bands:
+            m, sd = z[:, :, fi].mean(axis=0), z[:, :, fi].std(axis=0)
+            a.fill_between(np.arange(len(m)), m - 2 * sd, m + 2 * sd, color="C3", alpha=0.25, lw=0)
+            a.plot(m, color="C3", lw=1.5)
+        else:
+            for traj in z:
+                a.plot(traj[:, fi], color="C3", lw=1)
         a.set_title(feature_names[fi] if fi < len(feature_names) else f"feature {fi}", fontsize=9)
         a.set_xlabel("step", fontsize=8)
-    fig.suptitle("Synthesis (red) against the training clips (grey), standardised units")
+    fig.suptitle("Posterior samples: mean +- 2 sd (red band) against the training clips (grey), standardised units" if bands
+                 else "Synthesis (red) against the training clips (grey), standardised units")
     return _save(fig, path)
 
 
