@@ -24,6 +24,7 @@ COMMANDS = (
     ("ik", "fit the hand mesh to every frame of a clip by batched inverse kinematics"),
     ("render", "render fitted hand meshes, or keypoint clips, to video"),
     ("demo", "the whole pipeline on the built-in data: data, training, synthesis, figures, videos"),
+    ("view", "look at clips and syntheses in the browser: 3-D hands side by side, their vector field"),
 )
 
 USAGE = "usage: python -m smashg_torch [--version] [COMMAND [ARGS ...]]"

@@ -2,8 +2,8 @@
 
 In: a dataset folder (the built-in synthetic gestures are made there if absent) and the demo's
 settings (held-out clips per gesture, syntheses, steps, start noise, kernel ridge alpha and
-gamma, seed, gestures to render). Out, in the output folder: checkpoints/, synthesis/
-(trajectories in the dataset format), the study's figures (fig3_vector_fields.png,
+gamma, seed, gestures to render). Out, in the output folder: checkpoints/, real/ (the real
+clips, in the dataset format), synthesis/ (trajectories in the dataset format), the study's figures (fig3_vector_fields.png,
 fig4_synthesis_<gesture>.png, fig5_speeds_<gesture>.png, end_poses.png), videos/ (one real
 and one synthesised clip per rendered gesture), metrics.json and summary.md; a progress bar
 on stderr while it runs.
@@ -22,7 +22,7 @@ from .analysis import plots
 from .analysis.evaluation import clip_metrics
 from .analysis.recognition import recognise
 from .data.builtin import open_dataset
-from .data.dataset import save_dataset
+from .data.dataset import Dataset, save_dataset
 from .dynamics.fitting import fit_models
 from .errors import SmashgError
 from .features import FeatureSpec, dataset_states, split_holdout, states_to_keypoints
@@ -129,6 +129,10 @@ def _run(out: Path, data, holdout, n_synth, steps, sigma, alpha, gamma, seed, re
     models = fit_models(dataset, gestures, "krr", {"alpha": alpha, "gamma": gamma}, spec, train_idx)
     for g, m in models.items():
         m.save(out / "checkpoints" / g / "krr")
+    # the real clips beside their syntheses, so that the output folder is whole on its own
+    # (``python -m smashg_torch.view OUT`` shows both)
+    save_dataset(Dataset(list(dataset.clips), list(dataset.labels), description=f"the real clips the demo used ({dataset.description})"),
+                 out / "real", overwrite=True)
 
     _stage(bar, "synthesising")
     states = dataset_states(dataset, spec)

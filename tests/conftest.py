@@ -98,3 +98,24 @@ def small_krr(tmp_path_factory):
     save_dataset(Dataset(clips, ["ok", "other"]), base / "states")
     fit_models(load_dataset(base / "states"), ["ok"], "krr", spec=None)["ok"].save(base / "ckpt_state" / "ok" / "krr")
     return base
+
+
+@pytest.fixture(scope="session")
+def viewer_folder(tmp_path_factory):
+    """A folder as ``python -m smashg_torch.view`` is pointed at: ``real/`` (the built-in
+    generator's data, 2 clips per gesture, seed 3), ``checkpoints/ok/krr/`` (kernel ridge on the
+    ok clips) and ``synthesis/ok/`` (2 syntheses of ok, 12 steps)."""
+    from smashg_torch.data import load_dataset, save_dataset
+    from smashg_torch.data.synthetic import write_builtin_dataset
+    from smashg_torch.dynamics.fitting import fit_models
+    from smashg_torch.features import FeatureSpec
+    from smashg_torch.synthesis import synthesize
+
+    base = tmp_path_factory.mktemp("viewer") / "served"
+    write_builtin_dataset(base / "real", n_clips=2, seed=3)
+    ds = load_dataset(base / "real")
+    model = fit_models(ds, ["ok"], "krr", spec=FeatureSpec())["ok"]
+    model.save(base / "checkpoints" / "ok" / "krr")
+    syn = synthesize(model, [c for c in ds.clips if c.label == "ok"], n=2, sigma=0.05, steps=12, seed=0)
+    save_dataset(syn.to_dataset(fps=ds.clips[0].fps, model_name="krr"), base / "synthesis" / "ok")
+    return base

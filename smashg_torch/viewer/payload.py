@@ -1,0 +1,198 @@
+"""What the page is sent: meshes as compact binary, the PCA plane as a little JSON.
+
+Mesh of a clip (``GET /api/clips/<id>/mesh``, little-endian)::
+
+    b"SMGV", uint32 version, uint32 T, uint32 V, uint32 K, float32 fps      24-byte header
+    float32 vertices (T, V, 3)        the fitted hand mesh of every frame, metres
+    float32 keypoints (T, K, 3)       the clip's own keypoints (NaN on invalid frames)
+    uint8 mask (T,), zero-padded to a multiple of 4 bytes
+
+so a frame costs ``12 V + 12 K + 1`` bytes. The faces are sent once for all clips
+(``GET /api/faces``): ``b"SMGF", uint32 version, uint32 F, uint32 V, uint32 faces (F, 3)``.
+
+The mesh comes from the batched IK (:func:`smashg_torch.hand_model.ik.fit_keypoints`), run
+once per clip and cached beside the clip file as ``.<name>.viewer.npz`` (written atomically,
+refit when the clip file changes; kept in memory only when the folder is not writable).
+"""
+from __future__ import annotations
+
+import os
+import struct
+import threading
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import SmashgError
+from ..fileio import atomic_write, read_npz
+from .catalog import Catalog, Entry
+
+MESH_MAGIC, FACES_MAGIC, VERSION = b"SMGV", b"SMGF", 1
+MESH_HEADER = struct.Struct("<4sIIIIf")
+FACES_HEADER = struct.Struct("<4sIII")
+CACHE_VERSION = 1
+PLANE_GRID = 15
+
+
+def frame_bytes(vertices: int, keypoints: int = 21) -> int:
+    """Bytes per frame of the mesh payload (before the mask's padding)."""
+    return 12 * vertices + 12 * keypoints + 1
+
+
+def encode_mesh(vertices: np.ndarray, keypoints: np.ndarray, mask: np.ndarray, fps: float) -> bytes:
+    T, V, _ = vertices.shape
+    K = keypoints.shape[1]
+    m = np.asarray(mask, dtype=np.uint8).tobytes()
+    m += b"\0" * (-len(m) % 4)
+    return (MESH_HEADER.pack(MESH_MAGIC, VERSION, T, V, K, float(fps))
+            + np.ascontiguousarray(vertices, dtype="<f4").tobytes()
+            + np.ascontiguousarray(keypoints, dtype="<f4").tobytes() + m)
+
+
+def decode_mesh(data: bytes) -> dict:
+    """The inverse of :func:`encode_mesh` (used by tests and scripts)."""
+    magic, version, T, V, K, fps = MESH_HEADER.unpack_from(data)
+    if magic != MESH_MAGIC or version != VERSION:
+        raise ValueError("not a viewer mesh payload")
+    o = MESH_HEADER.size
+    verts = np.frombuffer(data, "<f4", T * V * 3, o).reshape(T, V, 3)
+    o += verts.nbytes
+    kps = np.frombuffer(data, "<f4", T * K * 3, o).reshape(T, K, 3)
+    o += kps.nbytes
+    mask = np.frombuffer(data, np.uint8, T, o).astype(bool)
+    return {"T": T, "V": V, "K": K, "fps": fps, "vertices": verts, "keypoints": kps, "mask": mask}
+
+
+def encode_faces(faces: np.ndarray, vertices: int) -> bytes:
+    faces = np.ascontiguousarray(faces, dtype="<u4")
+    return FACES_HEADER.pack(FACES_MAGIC, VERSION, len(faces), vertices) + faces.tobytes()
+
+
+class Meshes:
+    """Fitted meshes of catalog entries: memory, then the cache file, then the IK."""
+
+    def __init__(self, hand: str = "builtin", mano_dir=None, write_cache: bool = True, log=print):
+        self.hand, self.mano_dir, self.write_cache, self.log = hand, mano_dir, write_cache, log
+        self._memory: dict[int, bytes] = {}
+        self._lock = threading.Lock()
+        self._model = None
+
+    def model(self):
+        if self._model is None:
+            from ..hand_model import load_hand_model
+
+            self._model = load_hand_model(self.hand, mano_dir=self.mano_dir)
+        return self._model
+
+    def faces(self) -> bytes:
+        model = self.model()
+        return encode_faces(np.asarray(model.faces), int(model.v_template.shape[0]))
+
+    @staticmethod
+    def cache_path(entry: Entry) -> Path:
+        p = entry.path
+        return p.with_name(f".{p.stem}.viewer.npz")
+
+    def _stamp(self, entry: Entry) -> np.ndarray:
+        st = os.stat(entry.path)
+        return np.array([st.st_size, st.st_mtime_ns, CACHE_VERSION], dtype=np.int64)
+
+    def mesh(self, entry: Entry) -> bytes:
+        with self._lock:  # one fit at a time: the IK is batched already, and two requests for one clip fit it once
+            if entry.index not in self._memory:
+                vertices = self._cached(entry)
+                if vertices is None:
+                    vertices = self._fit(entry)
+                kps = np.where(entry.clip.mask[:, None, None], entry.clip.keypoints, np.nan)
+                self._memory[entry.index] = encode_mesh(vertices, kps, entry.clip.mask, entry.clip.fps)
+            return self._memory[entry.index]
+
+    def _cached(self, entry: Entry) -> np.ndarray | None:
+        path = self.cache_path(entry)
+        if not path.is_file():
+            return None
+        try:
+            arrays = read_npz(path, "viewer cache")
+        except SmashgError:
+            return None
+        ok = ("stamp" in arrays and "vertices" in arrays and "hand" in arrays and str(arrays["hand"]) == self.hand
+              and np.array_equal(arrays["stamp"], self._stamp(entry)) and arrays["vertices"].ndim == 3
+              and len(arrays["vertices"]) == len(entry.clip))
+        return arrays["vertices"].astype(np.float32) if ok else None
+
+    def _fit(self, entry: Entry) -> np.ndarray:
+        from ..hand_model.ik import fit_keypoints
+        from ..hand_model.poses import poses_to_mesh
+
+        clip = entry.clip
+        poses = fit_keypoints(clip.keypoints, clip.mask, hand=self.model(), progress=False, log=lambda m: None)
+        vertices, _, _ = poses_to_mesh(poses, hand=self.model())
+        vertices = vertices.astype(np.float32)
+        if self.write_cache:
+            path = self.cache_path(entry)
+            try:
+                atomic_write(path, lambda tmp: np.savez(tmp, vertices=vertices, stamp=self._stamp(entry),
+                                                        hand=np.array(self.hand)))
+            except OSError as exc:
+                self.log(f"note: cannot cache the mesh of {entry.clip.name} beside it ({exc.strerror or exc}); kept in memory")
+        return vertices
+
+
+class Planes:
+    """The PCA plane of a clip's gesture: the model's field on a grid and the clip's path."""
+
+    def __init__(self, catalog: Catalog):
+        self.catalog = catalog
+        self._models: dict[str, object] = {}
+        self._lock = threading.Lock()
+
+    def _model(self, gesture: str):
+        dirs = self.catalog.models.get(gesture)
+        if not dirs:
+            return None, None
+        if gesture not in self._models:
+            from ..dynamics import load_model
+
+            self._models[gesture] = load_model(dirs[0])
+        return self._models[gesture], dirs[0]
+
+    def plane(self, entry: Entry) -> dict:
+        with self._lock:
+            return self._plane(entry)
+
+    def _plane(self, entry: Entry) -> dict:
+        model, folder = self._model(entry.label)
+        if model is None:
+            return {"model": None, "why": f"no trained model for {entry.label!r} under the served folders"}
+        from ..analysis.evaluation import standardised_states
+        from ..analysis.plots import field_on_grid, fit_plane
+
+        try:
+            own = standardised_states(model, entry.clip)
+            others = [standardised_states(model, e.clip) for e in self.catalog.same_gesture(entry) if e is not entry]
+        except SmashgError as exc:
+            return {"model": None, "why": f"the model in {folder.name} does not fit this clip ({exc})"}
+        # the plane of the gesture's real clips (the same for every clip of the gesture, so two
+        # views compare); a clip's own frames only when there is no real clip to fit it on
+        frames = np.concatenate(others + ([own] if entry.kind == "real" or not others else []))
+        frames = frames[np.isfinite(frames).all(axis=1)]
+        pca = fit_plane(frames)
+        pts = pca.transform(frames)
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        pad = 0.15 * (hi - lo) + 1e-9
+        lo, hi = lo - pad, hi + pad
+        grid, arrows = field_on_grid(model, pca, lo, hi, n=PLANE_GRID)
+        arrows = np.nan_to_num(arrows, nan=0.0, posinf=0.0, neginf=0.0)
+
+        def path(z):
+            ok = np.isfinite(z).all(axis=1)
+            p = np.full((len(z), 2), np.nan)
+            if ok.any():
+                p[ok] = pca.transform(z[ok])
+            return [None if not np.isfinite(q).all() else [round(float(q[0]), 4), round(float(q[1]), 4)] for q in p]
+
+        return {"model": f"{folder.parent.name}/{folder.name}", "gesture": entry.label,
+                "bounds": [lo.round(4).tolist(), hi.round(4).tolist()],
+                "grid": grid.round(4).tolist(), "arrows": arrows.round(4).tolist(),
+                "trajectory": path(own), "others": [path(z) for z in others[:12]],
+                "explained": [round(float(v), 3) for v in pca.explained_variance_ratio_]}

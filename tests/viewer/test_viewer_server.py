@@ -1,0 +1,147 @@
+"""The viewer's server without a browser: what it lists, the binary mesh payload and its cache,
+and that no request reaches a file outside the served folders."""
+import http.client
+import json
+import os
+import re
+import shutil
+
+import numpy as np
+import pytest
+from conftest import ROOT
+
+from smashg_torch.viewer import Meshes, ViewerThread, build_catalog, decode_mesh, frame_bytes
+from smashg_torch.viewer.payload import FACES_HEADER, MESH_HEADER
+
+
+def get(srv, path, method="GET"):
+    host, port = srv.server.server_address[:2]
+    conn = http.client.HTTPConnection(host, port, timeout=120)
+    conn.putrequest(method, path, skip_accept_encoding=True)  # the path goes out exactly as written
+    conn.endheaders()
+    r = conn.getresponse()
+    body = r.read()
+    conn.close()
+    return r.status, dict(r.getheaders()), body
+
+
+@pytest.fixture(scope="module")
+def served(viewer_folder, tmp_path_factory):
+    folder = tmp_path_factory.mktemp("served_copy") / "served"
+    shutil.copytree(viewer_folder, folder)  # this module writes mesh caches into it
+    cat = build_catalog([folder])
+    with ViewerThread(cat, port=0) as srv:
+        yield folder, cat, srv
+
+
+def test_the_catalog_lists_real_and_synthesised_clips_and_finds_the_model(served):
+    folder, cat, srv = served
+    kinds = {(e.label, e.kind) for e in cat.entries}
+    assert ("ok", "real") in kinds and ("ok", "synthesised") in kinds and ("paper", "real") in kinds
+    assert sum(e.kind == "synthesised" for e in cat.entries) == 2
+    assert [d.name for d in cat.models["ok"]] == ["krr"] and "paper" not in cat.models
+    status, headers, body = get(srv, "/api/clips")
+    clips = json.loads(body)
+    assert status == 200 and len(clips) == len(cat.entries) and {c["kind"] for c in clips} == {"real", "synthesised"}
+    assert all(set(c) >= {"id", "name", "label", "frames", "fps"} for c in clips)
+
+
+def test_the_mesh_is_binary_and_its_size_per_frame_is_what_the_vertex_count_implies(served):
+    folder, cat, srv = served
+    status, headers, faces = get(srv, "/api/faces")
+    assert status == 200 and headers["Content-Type"] == "application/octet-stream"
+    magic, _, F, V = FACES_HEADER.unpack_from(faces)
+    assert magic == b"SMGF" and len(faces) == FACES_HEADER.size + 12 * F and V > 500
+    entry = next(e for e in cat.entries if e.kind == "synthesised")
+    status, headers, body = get(srv, f"/api/clips/{entry.index}/mesh")
+    T = len(entry.clip)
+    assert status == 200 and headers["Content-Type"] == "application/octet-stream"
+    assert len(body) == int(headers["Content-Length"]) == MESH_HEADER.size + T * frame_bytes(V) + (-T % 4)
+    mesh = decode_mesh(body)
+    assert (mesh["T"], mesh["V"], mesh["K"]) == (T, V, 21) and np.isfinite(mesh["vertices"]).all()
+    # the mesh follows the clip: its fitted wrist region sits on the clip's wrist, frame by frame
+    centre = mesh["vertices"].mean(axis=1)
+    assert np.linalg.norm(centre - entry.clip.keypoints.mean(axis=1), axis=1).max() < 0.05
+    assert np.allclose(mesh["keypoints"], entry.clip.keypoints, atol=1e-6)
+    faces_arr = np.frombuffer(faces, "<u4", offset=FACES_HEADER.size).reshape(F, 3)
+    assert faces_arr.max() == V - 1
+
+
+def test_the_ik_runs_once_per_clip_and_is_cached_beside_it(served, monkeypatch):
+    folder, cat, srv = served
+    entry = next(e for e in cat.entries if e.kind == "real" and e.label == "paper")
+    first = Meshes().mesh(entry)
+    cache = Meshes.cache_path(entry)
+    assert cache.is_file() and cache.parent == entry.path.parent and cache.name.startswith(".")
+
+    def no_ik(*a, **k):
+        raise AssertionError("the IK ran again")
+
+    monkeypatch.setattr("smashg_torch.hand_model.ik.fit_keypoints", no_ik)
+    assert Meshes().mesh(entry) == first  # a new server process reads the cache
+    st = os.stat(entry.path)
+    os.utime(entry.path, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))  # the clip changed: the cache is stale
+    with pytest.raises(AssertionError, match="the IK ran again"):
+        Meshes().mesh(entry)
+
+
+def test_the_plane_has_the_field_and_the_clip_path(served):
+    folder, cat, srv = served
+    ok = next(e for e in cat.entries if e.label == "ok" and e.kind == "synthesised")
+    plane = json.loads(get(srv, f"/api/clips/{ok.index}/plane")[2])
+    assert plane["model"] == "ok/krr" and len(plane["grid"]) == len(plane["arrows"]) == 15 * 15
+    assert len(plane["trajectory"]) == len(ok.clip) and all(p is not None for p in plane["trajectory"])
+    step = np.abs(np.asarray(plane["arrows"])).sum(axis=1)
+    assert step.max() > 0  # the field moves somewhere
+    paper = next(e for e in cat.entries if e.label == "paper")
+    assert json.loads(get(srv, f"/api/clips/{paper.index}/plane")[2])["model"] is None
+
+
+@pytest.mark.parametrize("path", [
+    "/static/../pyproject.toml", "/static/%2e%2e/%2e%2e/pyproject.toml", "/%2e%2e/%2e%2e/etc/passwd",
+    "/static/..%2f..%2fpyproject.toml", "/static/vendor/../../__init__.py", "/api/clips/../../../etc/passwd",
+    "//etc/passwd", "/etc/passwd", "/real/dataset.json", "/api/clips/0/mesh/../../../../etc/passwd",
+    "/api/clips/-1/mesh", "/api/clips/99999/mesh", "/api/clips/0/other", "/static/viewer.js%00.png",
+    "/static/%5c..%5cpyproject.toml", "/static/index.html", "/api/clips/0x1/mesh",
+])
+def test_unknown_and_escaping_paths_are_404(served, path):
+    status, headers, body = get(served[2], path)
+    assert status == 404 and body == b"not found\n"
+
+
+@pytest.mark.parametrize("method", ["POST", "PUT", "DELETE", "PATCH", "OPTIONS"])
+def test_only_get(served, method):
+    status, headers, _ = get(served[2], "/api/clips", method)
+    assert status == 405 and headers["Allow"] == "GET, HEAD"
+
+
+def test_the_page_loads_nothing_from_elsewhere(served):
+    status, headers, html = get(served[2], "/")
+    assert status == 200 and "default-src 'self'" in headers["Content-Security-Policy"]
+    for path in ("/", "/static/viewer.js", "/static/viewer.css"):
+        text = get(served[2], path)[2].decode()
+        assert not re.search(r"https?://", text), path
+    bundle = get(served[2], "/static/vendor/three.bundle.min.js")[2][:200].decode()
+    pinned = json.loads((ROOT / "tools" / "viewer" / "package.json").read_text())["dependencies"]["three"]
+    assert bundle.startswith(f"/* three.js {pinned} ")
+
+
+def test_symlinks_out_of_the_served_folder_are_not_followed(viewer_folder, tmp_path):
+    outside = tmp_path / "outside"
+    shutil.copytree(viewer_folder / "synthesis" / "ok", outside / "secret")
+    served = tmp_path / "served"
+    shutil.copytree(viewer_folder / "real", served / "real")
+    (served / "linked").symlink_to(outside / "secret", target_is_directory=True)  # a folder link out
+    shutil.copytree(viewer_folder / "synthesis" / "ok", served / "tampered")
+    clip = next((served / "tampered" / "ok").glob("*.npz"))
+    clip.unlink()
+    clip.symlink_to(next((outside / "secret" / "ok").glob("*.npz")))  # a clip file link out
+    cat = build_catalog([served])
+    folders = {e.dataset.name for e in cat.entries}
+    assert folders == {"real"}
+    assert any("tampered" in w and "outside" in w for w in cat.warnings)
+
+
+def test_it_listens_on_this_machine_only_unless_told(viewer_folder):
+    with ViewerThread(build_catalog([viewer_folder / "real"])) as srv:
+        assert srv.server.server_address[0] == "127.0.0.1" and srv.url.startswith("http://127.0.0.1:")
