@@ -30,6 +30,8 @@ features:               # the feature transform for hand clips (ignored for stat
 state:                  # what the dynamics learn about each frame
   order: 1              # 1: the features (positions) | 2: positions and velocities v[t] = x[t+1] - x[t],
                         # a second-order field (dx/dt = v, dv/dt learnt); rollouts still return positions
+  velocity_target: auto # order 2: what the model's velocity half learns: next (the next velocity; rest where
+                        # the model knows nothing) | rate (dv/dt) | auto (next for krr/rff/gp, rate for node/eflow)
 
 trainer:
   progress: false       # no Lightning bar per fitted model (the folds have their own)

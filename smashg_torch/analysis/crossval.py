@@ -137,6 +137,7 @@ def cross_validate(
     rollouts: str | Path | None = None,
     validity: bool = True,
     order: int = 1,
+    velocity_target: str = "auto",
 ) -> dict:
     """Cross-validate ``model_name`` on ``dataset`` (see the module docstring); returns the
     JSON-able metrics (what ``metrics.json`` holds; non-finite values as None).
@@ -148,7 +149,8 @@ def cross_validate(
     ``rollouts``: a folder to write the scored rollouts to (see :func:`_rollout_clip`), or None.
     ``validity``: for hand data, the hand validity (:mod:`smashg_torch.analysis.validity`) of
     every scored rollout against its held-out clip, and of the held-out clips themselves.
-    ``order``: 2 learns positions and velocities (:mod:`smashg_torch.dynamics.second_order`).
+    ``order``: 2 learns positions and velocities (:mod:`smashg_torch.dynamics.second_order`),
+    ``velocity_target`` what their velocity half learns.
     """
     t_start = time.perf_counter()
     fold_of, n_folds = assign_folds(dataset, folds)
@@ -177,7 +179,7 @@ def cross_validate(
                 settings["log_dir"] = str(Path(user_log_dir or tmp) / f"fold{fold:02d}" / "{gesture}")
                 t0 = time.perf_counter()
                 models = fit_models(dataset, labels, model_name, params, spec, train_idx, trainer=settings,
-                                    standardizer=standardizer, order=order)
+                                    standardizer=standardizer, order=order, velocity_target=velocity_target)
                 fit_seconds += time.perf_counter() - t0
                 trained = sorted({name for m in models.values() for name in m.info["train_clips"]})
                 assignments.append({"fold": fold, "held_out": sorted(dataset.clips[i].name for i in test_idx), "train": trained})
@@ -236,7 +238,7 @@ def cross_validate(
         "units": "mm" if spec is not None else "units",
         "labels": labels,
         "model": {"name": model_name, "params": dict(params or {})},
-        "order": int(order),
+        "state": {"order": int(order), "velocity_target": velocity_target if int(order) == 2 else None},
         "folds": n_folds,
         "leave_one_out": max(Counter((c.label, f) for c, f in zip(dataset.clips, fold_of)).values()) == 1,
         "k": k,
@@ -282,7 +284,7 @@ def evaluate_config(cfg) -> tuple[dict, dict[str, Path]]:
     from omegaconf import OmegaConf
 
     from ..data.builtin import open_dataset
-    from ..dynamics.checkpoints import features_config, order_config, standardizer_config
+    from ..dynamics.checkpoints import features_config, standardizer_config, state_config
     from ..dynamics.lightning import trainer_settings
     from .reports import write_report
 
@@ -298,5 +300,5 @@ def evaluate_config(cfg) -> tuple[dict, dict[str, Path]]:
     result = cross_validate(dataset, cfg.model.name, params, spec, trainer, cfg.folds, cfg.k, cfg.recognition,
                             progress=cfg.get("progress", True), standardizer=standardizer_config(cfg),
                             rollouts=Path(cfg.out) / "rollouts" if cfg.get("rollouts", True) else None,
-                            validity=bool(cfg.get("validity", True)), order=order_config(cfg))
+                            validity=bool(cfg.get("validity", True)), **state_config(cfg))
     return result, write_report(result, cfg.out, OmegaConf.to_yaml(cfg, resolve=True))

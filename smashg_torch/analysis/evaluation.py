@@ -12,7 +12,7 @@ from ..dynamics import GestureModel
 from ..errors import SmashgError
 from ..features import FeatureSpec
 from ..features import states_to_keypoints
-from ..dynamics.second_order import model_clip_states, model_positions
+from ..dynamics.second_order import model_clip_states, model_order, model_positions
 from ..synthesis import Synthesis, first_valid, rollout
 
 
@@ -105,6 +105,11 @@ def clip_metrics(model: GestureModel, clip: Clip, rollout_from: tuple[int, np.nd
     - for clips with the generator's ``keypoints_clean``: ``one_step_clean``, the one-step
       prediction against the noise-free next frame, and ``noise_floor``, the measured next
       frame against it.
+
+    A second-order state at ``t`` already holds frame ``t + 1`` (its velocity is the forward
+    difference), so for such a model every one-step figure scores the first frame the state does
+    not hold: ``x + v`` of the predicted next state against frame ``t + 2`` (``one_step_static``:
+    frame ``t + 1`` against it). The rollout figures are the same for both orders.
     """
     frames = _Frames(model)
     z = standardised_states(model, clip)
@@ -113,13 +118,16 @@ def clip_metrics(model: GestureModel, clip: Clip, rollout_from: tuple[int, np.nd
     x, y = z[:-1][pair], z[1:][pair]
     pred = model.step(x)
     fy = frames(y)
+    fpred, fx, after = frames(pred), frames(x), np.flatnonzero(pair) + 1  # after: the frame scored
+    if model_order(model) == 2:
+        fpred, fx, fy, after = frames(_ahead(model, pred)), fy, frames(_ahead(model, y)), after + 1
     t0, traj = rollout_from if rollout_from is not None else first_frame_rollout(model, clip)
     valid = np.flatnonzero(ok[t0:])
     truth, sim = frames(z[t0:][valid]), frames(traj[valid])
     per_frame = frames.error(sim, truth)
     out = {
-        "one_step": float(frames.error(frames(pred), fy).mean()),
-        "one_step_static": float(frames.error(frames(x), fy).mean()),
+        "one_step": float(frames.error(fpred, fy).mean()),
+        "one_step_static": float(frames.error(fx, fy).mean()),
         "one_step_rmse_std": float(np.sqrt(((pred - y) ** 2).mean())),
         "rollout": float(per_frame.mean()),
         "final": float(per_frame[-1]),
@@ -130,9 +138,17 @@ def clip_metrics(model: GestureModel, clip: Clip, rollout_from: tuple[int, np.nd
         # synthetic clips know the noise-free truth: how far are the prediction, and the
         # measured next frame itself (the noise floor), from it?
         clean = 1000.0 * (clean - clean[:, :1])
-        out["one_step_clean"] = float(frames.error(frames(pred), clean[1:][pair]).mean())
-        out["noise_floor"] = float(frames.error(fy, clean[1:][pair]).mean())
+        out["one_step_clean"] = float(frames.error(fpred, clean[after]).mean())
+        out["noise_floor"] = float(frames.error(fy, clean[after]).mean())
     return out
+
+
+def _ahead(model: GestureModel, z: np.ndarray) -> np.ndarray:
+    """Second-order standardised states ``(x, v)`` -> the same with ``x + v`` (the next frame) as positions."""
+    raw = model.standardizer.inverse(z)
+    d = raw.shape[-1] // 2
+    raw[..., :d] = raw[..., :d] + raw[..., d:]
+    return model.standardizer.transform(raw)
 
 
 # ---------------------------------------------------------------------------------------

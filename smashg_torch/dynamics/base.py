@@ -263,6 +263,9 @@ class GestureModel:
     #: the state's order: 1 = positions (features or states), 2 = positions and their velocities
     #: (:mod:`smashg_torch.dynamics.second_order`; the field's position half is the velocity)
     order: int = 1
+    #: for order 2, what the velocity half of the model's output is: "next" (the next velocity)
+    #: or "rate" (the acceleration); see :mod:`smashg_torch.dynamics.second_order`
+    velocity_target: str = "rate"
 
     @property
     def position_dim(self) -> int:
@@ -292,7 +295,7 @@ class GestureModel:
         if self.order == 2:
             from .second_order import second_order_f
 
-            out = second_order_f(out, Z, self.standardizer.mean, self.standardizer.scale)
+            out = second_order_f(out, Z, self.standardizer.mean, self.standardizer.scale, self.velocity_target)
         if self.standardizer.fixed.any():
             out = out * self.standardizer.free
         return out
@@ -317,7 +320,7 @@ class GestureModel:
             if self.order == 2:
                 from .second_order import SecondOrderField
 
-                field = SecondOrderField(field, self.standardizer.mean, self.standardizer.scale)
+                field = SecondOrderField(field, self.standardizer.mean, self.standardizer.scale, self.velocity_target)
             if self.standardizer.fixed.any():
                 from .field import MaskedField
 
@@ -354,6 +357,7 @@ class GestureModel:
             "run_id": self.run_id,
             "dim": self.dim,
             "order": self.order,
+            "velocity_target": self.velocity_target,
             "feature_spec": self.feature_spec,
             "info": self.info,
         }
@@ -432,8 +436,11 @@ def load_model(folder: str | os.PathLike) -> GestureModel:
     order = meta.get("order", 1)  # checkpoints saved before the order was recorded are first order
     if isinstance(order, bool) or order not in (1, 2) or len(mean) % order:
         raise SmashgError(f"{meta_path}: 'order' must be 1 or 2 (2 needs an even dimension), got {order!r} for dimension {len(mean)}")
+    target = meta.get("velocity_target", "rate")
+    if target not in ("next", "rate"):
+        raise SmashgError(f"{meta_path}: 'velocity_target' must be next or rate, got {target!r}")
     model = GestureModel(dyn, std, meta["gesture"], meta.get("feature_spec"), meta.get("info") or {}, meta.get("run_id"),
-                         int(order))
+                         int(order), target)
     try:  # one step from the origin: arrays of the wrong shape fail here, not in the middle of a command
         step = np.asarray(model.f(np.zeros((1, std.dim))))
     except Exception as exc:  # shape mismatches surface as many types (torch, numpy, scikit-learn)

@@ -37,12 +37,19 @@ def features_config(cfg: DictConfig):
         raise ConfigError(f"features: {exc}") from None
 
 
-def order_config(cfg: DictConfig) -> int:
-    """The config's ``state.order`` (1 when the config has no ``state``; a bad value is a ConfigError)."""
-    from .second_order import check_order
+def state_config(cfg: DictConfig) -> dict:
+    """The config's ``state`` as the keyword arguments of ``fit_models``: ``order`` (1 when the
+    config has no ``state``) and ``velocity_target`` (auto); a bad value is a ConfigError."""
+    from .second_order import VELOCITY_TARGETS, check_order
 
-    state = cfg.get("state")
-    return check_order(1 if state is None else state.get("order", 1))
+    state = cfg.get("state") or {}
+    unknown = set(state) - {"order", "velocity_target"}
+    if unknown:
+        raise ConfigError(f"unknown state setting(s) {', '.join(sorted(unknown))}; known: order, velocity_target")
+    target = state.get("velocity_target", "auto")
+    if target not in VELOCITY_TARGETS + ("auto",):
+        raise ConfigError(f"state.velocity_target must be one of auto, {', '.join(VELOCITY_TARGETS)}, got {target!r}")
+    return {"order": check_order(state.get("order", 1)), "velocity_target": target}
 
 
 def check_model_params(name: str, params: dict | None) -> None:
@@ -61,7 +68,7 @@ def preflight(cfg: DictConfig) -> None:
     from .lightning import trainer_settings
 
     check_output_folder(cfg.checkpoint_dir, "checkpoint_dir")
-    order_config(cfg)
+    state_config(cfg)
     trainer_settings(OmegaConf.to_container(cfg.trainer, resolve=True))
     check_model_params(cfg.model.name, OmegaConf.to_container(cfg.model.params, resolve=True))
 
@@ -95,7 +102,7 @@ def train_gestures(cfg: DictConfig, progress: Callable[[str], None] | None = Non
     # every checkpoint folder is checked (safe names, inside checkpoint_dir) before anything is trained or written
     folders = {g: checkpoint_folder(cfg.checkpoint_dir, g, cfg.model.name) for g in gestures}
     models = fit_models(dataset, gestures, cfg.model.name, params, spec, train_idx, progress=progress, trainer=trainer,
-                        standardizer=standardizer_config(cfg), order=order_config(cfg))
+                        standardizer=standardizer_config(cfg), **state_config(cfg))
     out = {}
     for g, model in models.items():
         folder = folders[g]

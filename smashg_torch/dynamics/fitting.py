@@ -67,6 +67,7 @@ def fit_models(
     trainer: dict | None = None,
     standardizer: dict | None = None,
     order: int = 1,
+    velocity_target: str = "auto",
 ) -> dict[str, GestureModel]:
     """Fit a model per gesture on the training clips ``train_idx`` (default: all).
 
@@ -77,11 +78,14 @@ def fit_models(
     it is fitted on and how constant features are treated (:func:`fit_standardizer`).
     :data:`STUDY_STANDARDIZER` is the study's code. All models of one call share one ``run_id``.
     ``order=2`` learns the second-order state (positions and velocities,
-    :mod:`smashg_torch.dynamics.second_order`); the standardiser is then fitted on it.
+    :mod:`smashg_torch.dynamics.second_order`); the standardiser is then fitted on it, and
+    ``velocity_target`` (auto | next | rate) says what the model's velocity half learns.
     """
-    from .second_order import check_order, order_states
+    from .second_order import check_order, next_velocity_pairs, order_states, velocity_target as resolve_target
 
     order = check_order(order)
+    target = resolve_target(velocity_target, getattr(new_dynamics(model_name, model_params), "solver", "euler")) \
+        if order == 2 else "rate"
     st = standardizer_settings(standardizer)
     model_class(model_name)  # an unknown model fails before anything is fitted
     spec = spec if dataset.kind == "hand" else None
@@ -99,6 +103,8 @@ def fit_models(
         if settings.get("log_dir"):  # "{gesture}" in the folder name is filled in per model
             settings["log_dir"] = str(settings["log_dir"]).replace("{gesture}", g)
         data = TrainData.from_trajectories([std.transform(states[i]) for i in idx], trainer=settings)
+        if target == "next":  # the velocity half learns the next velocity, on the pairs alone
+            data = TrainData(data.X, next_velocity_pairs(data.X, data.Y), [], [], data.trainer)
         dyn = new_dynamics(model_name, model_params)
         dyn.fit(data)
         info = {
@@ -108,8 +114,9 @@ def fit_models(
             "labels": list(dataset.labels),
             "standardizer": st,
             "order": order,
+            "velocity_target": target if order == 2 else None,
         }
-        models[g] = GestureModel(dyn, std, g, spec.to_dict() if spec else None, info, run_id, order)
+        models[g] = GestureModel(dyn, std, g, spec.to_dict() if spec else None, info, run_id, order, target)
         if progress is not None:
             progress(g)
     return models

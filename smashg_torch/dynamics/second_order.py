@@ -12,13 +12,23 @@ rebuilds the clip over any run of valid frames (see :func:`rebuild_positions`). 
 are differenced as they are (no wrap to +-pi: the built-in gestures never cross it).
 
 The field is ``dy/dt = (dx/dt, dv/dt) = (v, a(x, v))``: only the acceleration ``a`` is learnt
-(the velocity half of any registered model's output, fitted on the pairs ``y[t] -> y[t+1]``),
+(from the velocity half of a registered model's output, fitted on the pairs ``y[t] -> y[t+1]``),
 the position half is the state's own velocity. With the standardiser ``z = (y - mean) / scale``
 that is, in standardised units, ``dz_x/dt = (z_v scale_v + mean_v) / scale_x`` (exact, affine).
+What the velocity half of the model's output ``o_v(z)`` means is the ``velocity_target``:
+
+- ``"next"`` (models fitted on pairs: krr, rff, gp): ``o_v`` is the next velocity, ``z_v[t+1]``;
+  the model is fitted on the pairs with the target ``z_v[t+1] + z_v[t]`` (so that its residual
+  ``target - z_v[t]`` is the next velocity), and ``dz_v/dt = o_v(z) - z_v``. Where a kernel
+  model knows nothing its output falls to 0, so the hand comes to rest (the data's mean
+  velocity) instead of flying on at its last speed;
+- ``"rate"`` (models trained through their own integrator on windows: node, eflow):
+  ``dz_v/dt = o_v(z)``, the acceleration itself.
+
 One explicit Euler step of length 1 is therefore the discrete map
 
     x[t+1] = x[t] + v[t]            (exact for data, by the forward difference)
-    v[t+1] = v[t] + a(x[t], v[t])   (learnt)
+    v[t+1] = v[t] + a(x[t], v[t])   (learnt; "next": v[t+1] = the model's next velocity)
 
 and a step of length ``delta`` is ``x + delta v``, ``v + delta a``: time is still in frames.
 Rollouts start from ``(x[t0], x[t0+1] - x[t0])``, so a second-order rollout sees one frame
@@ -35,6 +45,30 @@ from .field import VectorField
 
 #: the state orders a model may learn: 1 = positions (the study), 2 = positions and velocities
 ORDERS = (1, 2)
+#: what the velocity half of a second-order model's output is (see the module docstring)
+VELOCITY_TARGETS = ("next", "rate")
+
+
+def velocity_target(choice: str, solver: str) -> str:
+    """``state.velocity_target`` resolved for a model whose integrator is ``solver``: ``auto`` is
+    ``next`` for models of the map (solver euler, fitted on pairs), ``rate`` for the others;
+    ``next`` for a model trained through another integrator is a ConfigError."""
+    if choice not in VELOCITY_TARGETS + ("auto",):
+        raise ConfigError(f"state.velocity_target must be one of auto, {', '.join(VELOCITY_TARGETS)}, got {choice!r}")
+    if choice == "auto":
+        return "next" if solver == "euler" else "rate"
+    if choice == "next" and solver != "euler":
+        raise ConfigError(f"state.velocity_target=next needs a model fitted on pairs (its solver is {solver}); use rate or auto")
+    return choice
+
+
+def next_velocity_pairs(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """The fitting targets of ``"next"``: ``Y`` with its velocity half ``Y_v + X_v``, so that a
+    model's residual ``target - X`` has the next velocity ``Y_v`` as its velocity half."""
+    d = X.shape[1] // 2
+    out = np.array(Y, dtype=np.float64, copy=True)
+    out[:, d:] += X[:, d:]
+    return out
 
 
 def check_order(order) -> int:
@@ -109,9 +143,11 @@ class SecondOrderField(VectorField):
     exports to ONNX as its inner field does.
     """
 
-    def __init__(self, inner: VectorField, mean: np.ndarray, scale: np.ndarray):
+    def __init__(self, inner: VectorField, mean: np.ndarray, scale: np.ndarray, target: str = "rate"):
         super().__init__()
-        self.inner = inner
+        if target not in VELOCITY_TARGETS:
+            raise ValueError(f"unknown velocity target {target!r}")
+        self.inner, self.target = inner, target
         self.dim = int(inner.dim)
         if self.dim % 2 or len(mean) != self.dim:
             raise ValueError(f"a second-order field needs an even dimension matching the standardiser, got {self.dim}, {len(mean)}")
@@ -125,16 +161,22 @@ class SecondOrderField(VectorField):
     def f(self, z: torch.Tensor) -> torch.Tensor:
         d = self.dim // 2
         accel = self.inner.f(z)[..., d:]
+        if self.target == "next":
+            accel = accel - z[..., d:]
         return torch.cat([z[..., d:] * self.rate.to(z.dtype) + self.offset.to(z.dtype), accel], dim=-1)
 
 
-def second_order_f(residual: np.ndarray, Z: np.ndarray, mean: np.ndarray, scale: np.ndarray) -> np.ndarray:
+def second_order_f(residual: np.ndarray, Z: np.ndarray, mean: np.ndarray, scale: np.ndarray,
+                   target: str = "rate") -> np.ndarray:
     """The numpy twin of :class:`SecondOrderField`: a model's (N, 2D) output ``residual`` at the
-    standardised states ``Z`` with its position half replaced by the velocity."""
+    standardised states ``Z`` with its position half replaced by the velocity (and, for the
+    ``"next"`` target, the next velocity turned into its rate)."""
     Z = np.asarray(Z, dtype=np.float64)
     d = Z.shape[-1] // 2
     out = np.array(residual, dtype=np.float64, copy=True)
     out[..., :d] = (Z[..., d:] * scale[d:] + mean[d:]) / scale[:d]
+    if target == "next":
+        out[..., d:] -= Z[..., d:]
     return out
 
 

@@ -9,7 +9,7 @@ from smashg_torch.data import Clip, Dataset, load_dataset
 from smashg_torch.dynamics import integrate, load_model
 from smashg_torch.dynamics.fitting import fit_models
 from smashg_torch.dynamics.second_order import (SecondOrderField, check_order, model_clip_states, positions,
-                                                rebuild_positions, with_velocity)
+                                                rebuild_positions, velocity_target, with_velocity)
 from smashg_torch.errors import ConfigError, SmashgError
 from smashg_torch.features import FeatureSpec, clip_states, split_holdout
 
@@ -64,29 +64,43 @@ def test_bad_order_is_one_config_error(bad):
         check_order(bad)
 
 
-def test_euler_delta_one_is_the_documented_discrete_map(rng):
+@pytest.mark.parametrize("target", ["next", "rate"])
+def test_euler_delta_one_is_the_documented_discrete_map(rng, target):
     ds = _state_dataset(rng)
-    model = fit_models(ds, ["a"], "krr", spec=None, order=2)["a"]
-    assert model.order == 2 and model.dim == 6 and model.position_dim == 3
+    model = fit_models(ds, ["a"], "krr", spec=None, order=2, velocity_target=target)["a"]
+    assert model.order == 2 and model.dim == 6 and model.position_dim == 3 and model.velocity_target == target
     std = model.standardizer
     z0 = std.transform(with_velocity(ds.clips[0].states)[:1])
     z = integrate(model.field(), z0, steps=4, delta=1.0, solver="euler").detach().numpy()[0]
-    # x[t+1] = x[t] + v[t], v[t+1] = v[t] + a(x[t], v[t]) with a the model's velocity half, in raw units
+    # x[t+1] = x[t] + v[t]; v[t+1] = v[t] + a(x[t], v[t]) (rate: a is the model's velocity half o_v)
+    # or v[t+1] = o_v (next: the next velocity), in raw units
     y = [std.inverse(z0)[0]]
     for _ in range(4):
-        zt = std.transform(y[-1][None])
-        accel = model.dynamics.f(zt)[0, 3:] * std.scale[3:]
-        y.append(np.concatenate([y[-1][:3] + y[-1][3:], y[-1][3:] + accel]))
+        o_v = model.dynamics.f(std.transform(y[-1][None]))[0, 3:]
+        v = y[-1][3:] + o_v * std.scale[3:] if target == "rate" else o_v * std.scale[3:] + std.mean[3:]
+        y.append(np.concatenate([y[-1][:3] + y[-1][3:], v]))
     np.testing.assert_allclose(std.inverse(z), np.stack(y), rtol=0, atol=1e-9)
     # the numpy step (the study's map) is the same map, and delta scales both halves
     np.testing.assert_allclose(model.step(z[:1]), z[1:2], rtol=0, atol=1e-9)
     half = std.inverse(model.step(z0, delta=0.5))[0]
     np.testing.assert_allclose(half[:3], y[0][:3] + 0.5 * y[0][3:], rtol=0, atol=1e-9)
     # the field's position half is exactly the velocity, whatever the model learnt there
-    field = model.field()
-    zt = torch.as_tensor(z[:3])
-    rate = field.f(zt).detach().numpy()[:, :3] * std.scale[:3]
+    rate = model.field().f(torch.as_tensor(z[:3])).detach().numpy()[:, :3] * std.scale[:3]
     np.testing.assert_allclose(rate, std.inverse(z[:3])[:, 3:], rtol=0, atol=1e-9)
+    # on the training pairs, one step predicts the next state (the fit learnt what it should)
+    zc = std.transform(with_velocity(ds.clips[0].states))
+    ok = np.isfinite(zc).all(axis=1)
+    pair = ok[:-1] & ok[1:]
+    err = np.abs(model.step(zc[:-1][pair]) - zc[1:][pair])[:, 3:].mean()
+    assert err < 0.8 * np.abs(zc[1:][pair] - zc[:-1][pair])[:, 3:].mean()  # vs "the velocity stays"
+
+
+def test_velocity_target_choices():
+    assert velocity_target("auto", "euler") == "next" and velocity_target("auto", "rk4") == "rate"
+    with pytest.raises(ConfigError, match="needs a model fitted on pairs"):
+        velocity_target("next", "rk4")
+    with pytest.raises(ConfigError, match="must be one of auto, next, rate"):
+        velocity_target("fast", "euler")
 
 
 def test_second_order_field_needs_matching_even_dimension():
@@ -102,9 +116,9 @@ def test_checkpoint_records_the_order(rng, tmp_path):
     model = fit_models(ds, ["a"], "krr", spec=None, order=2)["a"]
     model.save(tmp_path / "m")
     meta = json.loads((tmp_path / "m" / "model.json").read_text())
-    assert meta["order"] == 2 and meta["dim"] == 6 and meta["info"]["order"] == 2
+    assert meta["order"] == 2 and meta["dim"] == 6 and meta["info"]["order"] == 2 and meta["velocity_target"] == "next"
     back = load_model(tmp_path / "m")
-    assert back.order == 2
+    assert back.order == 2 and back.velocity_target == "next"
     z = rng.normal(size=(5, 6))
     np.testing.assert_allclose(back.f(z), model.f(z), rtol=0, atol=1e-12)
     # a checkpoint saved before the order was recorded is first order; a bad order is refused
@@ -146,3 +160,17 @@ def test_rollout_of_a_second_order_checkpoint_gives_positions(small_krr, tmp_pat
     clips = load_dataset(out / "trajectories").clips
     assert len(clips) == 2 and clips[0].keypoints.shape == (6, 21, 3) and clips[0].extra["features"].shape == (6, 63)
     assert np.isfinite(clips[0].keypoints).all()
+
+
+def test_train_and_evaluate_configs_read_the_state():
+    from smashg_torch.config import compose
+    from smashg_torch.dynamics.checkpoints import state_config
+
+    for name in ("train", "evaluate"):
+        assert state_config(compose(name, [])) == {"order": 1, "velocity_target": "auto"}
+        assert state_config(compose(name, ["state.order=2", "state.velocity_target=rate"])) == {"order": 2, "velocity_target": "rate"}
+        for bad, message in (("state.order=3", "state.order must be one of 1, 2"),
+                             ("state.velocity_target=fast", "must be one of auto, next, rate"),
+                             ("+state.speed=1", "unknown state setting")):
+            with pytest.raises(ConfigError, match=message):
+                state_config(compose(name, [bad]))
