@@ -46,10 +46,10 @@ SAMPLE_SOLVERS = ("map", "euler", "midpoint", "rk4")
 def add_sample_args(p: argparse.ArgumentParser) -> None:
     """``--sample``: the rollout command's option (see :data:`SAMPLE_MODES`)."""
     p.add_argument("--sample", default="mean", choices=SAMPLE_MODES,
-                   help="mean: integrate the mean field; posterior: sample each step from the model's posterior, "
-                        "z' = step(z) + sqrt(delta) * s(z) * eps, s^2 the variance of the one-step transition "
-                        "(models with a posterior only, e.g. gp; fixed-step solvers; the draws follow --seed) "
-                        "(default: mean)")
+                   help="mean: integrate the mean field; posterior: sample from the model's posterior: a hidden "
+                        "trajectory x' = step(x) + sqrt(delta) * s_f(x) * eps (s_f^2 the uncertainty about the field), "
+                        "seen through the frame jitter the model learned (half its step noise); models with a posterior "
+                        "only (gp), fixed-step solvers; the draws follow --seed ""(default: mean)")
 
 
 def has_posterior(model: GestureModel) -> bool:
