@@ -104,7 +104,7 @@ def small_krr(tmp_path_factory):
 def viewer_folder(tmp_path_factory):
     """A folder as ``python -m smashg_torch.view`` is pointed at: ``real/`` (the built-in
     generator's data, 2 clips per gesture, seed 3), ``checkpoints/ok/krr/`` (kernel ridge on the
-    ok clips) and ``synthesis/ok/`` (2 syntheses of ok, 12 steps)."""
+    ok clips) and ``synthesis/ok/`` (2 syntheses of ok, 26 steps)."""
     from smashg_torch.data import load_dataset, save_dataset
     from smashg_torch.data.synthetic import write_builtin_dataset
     from smashg_torch.dynamics.fitting import fit_models
@@ -116,6 +116,6 @@ def viewer_folder(tmp_path_factory):
     ds = load_dataset(base / "real")
     model = fit_models(ds, ["ok"], "krr", spec=FeatureSpec())["ok"]
     model.save(base / "checkpoints" / "ok" / "krr")
-    syn = synthesize(model, [c for c in ds.clips if c.label == "ok"], n=2, sigma=0.05, steps=12, seed=0)
+    syn = synthesize(model, [c for c in ds.clips if c.label == "ok"], n=2, sigma=0.05, steps=26, seed=0)
     save_dataset(syn.to_dataset(fps=ds.clips[0].fps, model_name="krr"), base / "synthesis" / "ok")
     return base

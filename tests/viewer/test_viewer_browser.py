@@ -8,6 +8,7 @@ README's docs/viewer.png is made so).
 """
 import os
 import shutil
+import time
 from pathlib import Path
 
 import cv2
@@ -38,6 +39,17 @@ def _require():
 
 def png(data: bytes) -> np.ndarray:
     return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+
+
+def wait_for_frame(page, test, timeout=30.0) -> int:
+    """Poll the page's current frame (``body[data-frame]``) until ``test(frame)`` holds. (The
+    page's Content-Security-Policy forbids eval, so Playwright's wait_for_function cannot run.)"""
+    end = time.monotonic() + timeout
+    while True:
+        frame = int(page.locator("body").get_attribute("data-frame") or -1)
+        if test(frame) or time.monotonic() > end:
+            return frame
+        time.sleep(0.05)
 
 
 def drawn(img: np.ndarray) -> float:
@@ -87,7 +99,7 @@ def test_picking_another_clip_and_moving_the_slider_changes_the_counter_and_the_
     assert counter0.startswith("frame 1 / ")
     total = int(counter0.split("/")[1].split()[0])
     page.locator("#frame").fill(str(total - 1))
-    page.wait_for_function("document.body.dataset.frame !== '0'")
+    assert wait_for_frame(page, lambda f: f == total - 1) == total - 1
     assert page.locator("#counter").text_content().startswith(f"frame {total} / {total}")
     after = png(page.locator("#handA").screenshot())
     changed = (np.abs(before.astype(int) - after.astype(int)).sum(axis=2) > 30).mean()
@@ -104,6 +116,6 @@ def test_play_advances_the_shared_clock(page):
     page.locator("#frame").fill("0")
     page.locator("#speed").select_option("4")
     page.locator("#play").click()
-    page.wait_for_function("Number(document.body.dataset.frame) > 2", timeout=30_000)
+    assert wait_for_frame(page, lambda f: f > 2) > 2
     page.locator("#play").click()
     assert page.locator("#play").text_content() == "play"
