@@ -106,13 +106,15 @@ def plot_synthesis(model: GestureModel, z: np.ndarray, pca: PCA, frames_by_label
     if hands:
         for row, (t, which) in enumerate(((0, "first"), (-1, "last"))):
             a = fig.add_subplot(gs[row, -1])
-            for i, kp in enumerate(keypoints):
+            shown = keypoints[:8] if bands else keypoints  # samples: a few hands, so each can be seen
+            for i, kp in enumerate(shown):
                 draw_skeleton(a, kp[t] - kp[t, :1], color=f"C{i % 10}", lw=1)
             a.set_aspect("equal")
             a.invert_yaxis()
             a.set_xticks([])
             a.set_yticks([])
-            a.set_title(f"{which} hands (overlaid)", fontsize=9)
+            a.set_title(f"{which} hands ({len(shown)} of {len(keypoints)} overlaid)" if bands else f"{which} hands (overlaid)",
+                        fontsize=9)
     ax = fig.add_subplot(gs[:, 0])
     _scatter(ax, pca, frames_by_label, alpha=0.2)
     for i, traj in enumerate(z):
