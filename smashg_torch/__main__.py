@@ -19,6 +19,7 @@ COMMANDS = (
     ("train", "learn each gesture's dynamics from a dataset (Hydra: gesture=ok model=krr ...)"),
     ("evaluate", "cross-validate a dynamics model on every gesture, with recognition (Hydra)"),
     ("rollout", "synthesise new instances of a gesture from noisy starts, any solver and speed"),
+    ("sequence", "synthesise one trajectory performing several gestures in turn, blended switches, video"),
     ("compare", "compare ODE solvers and step sizes (Euler vs RK4 stability) against a reference"),
     ("export", "export a learned vector field or a whole rollout to ONNX"),
     ("ik", "fit the hand mesh to every frame of a clip by batched inverse kinematics"),

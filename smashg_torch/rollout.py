@@ -3,6 +3,7 @@
     python -m smashg_torch.rollout --gesture ok --model krr --solver rk4 --delta 0.5 --steps 30 --n 5
     python -m smashg_torch.rollout --gesture ok,paper --clips ok_003,paper_007 --sigma 0 --no-plot
     python -m smashg_torch.rollout --gesture all --starts my_poses.npz
+    python -m smashg_torch.rollout --mix ok:0.5,paper:0.5 --solver rk4   (the weighted sum of two gestures' fields)
 
 Loads ``<checkpoints>/<gesture>/<model>/`` (made by ``python -m smashg_torch.train``), starts
 from the first valid frame of the gesture's training clips (the names recorded in the
@@ -49,7 +50,7 @@ import argparse
 from .cli import ArgumentParser, user_errors
 from .dynamics import SOLVERS
 from .fileio import command_line
-from .synthesis.run import RolloutSettings, add_sample_args, run_rollouts, validity_line
+from .synthesis.run import RolloutSettings, add_mix_args, add_sample_args, run_rollouts, validity_line
 from .synthesis.setup import MAX_DELTA, MAX_DURATION, MAX_N, MAX_SEED, MAX_STEPS, MAX_VALUES, MIN_TOL, add_setup_args
 
 LIMITS_HELP = (f"Limits (checked before any work): steps <= {MAX_STEPS} (raise with --max-steps), n <= {MAX_N}, "
@@ -62,7 +63,8 @@ def parse_args(argv=None):
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     add_setup_args(p, "a gesture label of the dataset (e.g. ok, thumbs_up, Angle; thumbs-up or OK where unambiguous), "
                       "a comma-separated list of them, or 'all': every label, plus the pooled model if one was trained; "
-                      "several gestures go to OUT/<label>/ each")
+                      "several gestures go to OUT/<label>/ each; or give --mix instead", gesture_required=False)
+    add_mix_args(p)
     p.add_argument("--clips", default=None,
                    help="comma-separated clip names of the dataset (--data) to start from, instead of the model's training clips")
     p.add_argument("--starts", default=None, metavar="FILE.npz",

@@ -31,6 +31,7 @@ from ..fileio import check_out, staged_output, write_json
 from ..labels import ALL, is_all
 from .instances import synthesize
 from .posterior import add_sample_args, check_sampling  # noqa: F401 (add_sample_args: the rollout command's --sample)
+from .mixing import add_mix_args  # noqa: F401 (the rollout command's --mix)
 from .setup import (DEFAULT_CHECKPOINTS, DEFAULT_DATA, MAX_DELTA, MAX_DURATION, MAX_STEPS, Setup, check_model_name, check_positive,
                     check_solver, check_starts, check_steps, check_tolerance, check_values, load_setup, max_abs, named_clips,
                     open_data, read_start_clips, resolve_gesture_list)
@@ -45,9 +46,11 @@ class RolloutSettings:
 
     ``gesture``: a label, a comma-separated list of labels, or 'all'; ``n``: None for 5 starts
     (one per start with ``clips`` or ``starts``); ``clips``: comma-separated clip names to start
-    from; ``starts``: an .npz file of start states; ``out``: None for :func:`default_out`."""
+    from; ``starts``: an .npz file of start states; ``out``: None for :func:`default_out`;
+    ``mix``: ``LABEL:WEIGHT,...`` -- roll out the weighted sum of those gestures' fields
+    (:mod:`.mixing`) instead of ``gesture``."""
 
-    gesture: str
+    gesture: str | None
     model: str = "krr"
     n: int | None = None
     sigma: float = 0.1
@@ -68,6 +71,7 @@ class RolloutSettings:
     rtol: float = 1e-7
     atol: float = 1e-9
     sample: str = "mean"
+    mix: str | None = None
 
 
 @dataclass
@@ -97,6 +101,14 @@ def default_out(gesture: str, model: str, solver: str, delta: float) -> Path:
 
 def check_settings(s: RolloutSettings) -> None:
     """Refuse out-of-range settings before any work (no dataset or checkpoint is read)."""
+    if s.mix is None and not s.gesture:
+        raise ConfigError("give --gesture (a label, a list of labels or 'all') or --mix LABEL:WEIGHT,...")
+    if s.mix is not None and s.gesture:
+        raise ConfigError("give --gesture or --mix, not both")
+    if s.mix is not None:
+        from .mixing import parse_mix
+
+        parse_mix(s.mix)  # the form and the weights; the labels are checked against the dataset
     check_model_name(s.model)
     check_solver(s.solver)
     check_positive("delta", s.delta)
@@ -124,13 +136,19 @@ def run_rollouts(s: RolloutSettings, command: str) -> Rollouts:
     t_start = time.perf_counter()
     check_settings(s)
     dataset = open_data(s.data)
-    gestures, several = resolve_gesture_list(s.gesture, dataset, str(s.data), s.model, s.checkpoints)
-    name = ALL if any(is_all(x) for x in str(s.gesture).split(",")) else "+".join(gestures)
+    if s.mix is not None:
+        from .mixing import mixed_setup
+
+        mixed, _ = mixed_setup(s.mix, s.model, s.checkpoints, s.data, dataset)
+        gestures, several, name = [mixed.gesture], False, f"mix_{mixed.gesture}"
+    else:
+        gestures, several = resolve_gesture_list(s.gesture, dataset, str(s.data), s.model, s.checkpoints)
+        name = ALL if any(is_all(x) for x in str(s.gesture).split(",")) else "+".join(gestures)
     out = Path(s.out) if s.out else default_out(name, s.model, s.solver, s.delta)
     check_out(out, "rollout.json")
     given = named_clips(s.clips, dataset, str(s.data)) if s.clips is not None else None
 
-    setups = [load_setup(g, s.model, s.checkpoints, s.data, dataset=dataset) for g in gestures]
+    setups = [mixed] if s.mix is not None else [load_setup(g, s.model, s.checkpoints, s.data, dataset=dataset) for g in gestures]
     # gestures of two training runs (e.g. an interrupted `train gesture=all`) may not share a standardiser
     check_same_run({str(st.model_dir): st.model for st in setups})
     if s.n is not None:

@@ -43,9 +43,10 @@ GESTURE_HELP = ("gesture label of the dataset (e.g. ok, thumbs_up, Angle; thumbs
                 "or 'all' for the pooled model trained on every gesture (train gesture=all pooled=true)")
 
 
-def add_setup_args(p: argparse.ArgumentParser, gesture_help: str = GESTURE_HELP) -> None:
-    """Options shared by ``rollout`` and ``compare``: which model, which data, which starts."""
-    p.add_argument("--gesture", required=True, help=gesture_help)
+def add_setup_args(p: argparse.ArgumentParser, gesture_help: str = GESTURE_HELP, gesture_required: bool = True) -> None:
+    """Options shared by ``rollout`` and ``compare``: which model, which data, which starts
+    (``gesture_required=False``: the command checks that ``--gesture`` or an alternative is given)."""
+    p.add_argument("--gesture", required=gesture_required, default=None, help=gesture_help)
     p.add_argument("--model", default="krr", help="registered model name: krr, rff, gp, node, ... (default: krr)")
     p.add_argument("--n", type=int, default=5, help="number of trajectories / starts (default: 5)")
     p.add_argument("--sigma", type=float, default=0.1, help="start noise, standard deviation in standardised units (default: 0.1)")

@@ -383,3 +383,49 @@ def test_clips_and_starts_together_are_refused(env, tmp_path, capsys):
     code, _, err = run_main(["--gesture", "ok", "--clips", "ok_000", "--starts", tmp_path / "s.npz", "--checkpoints", env / "ckpt",
                              "--data", env / "hand", "--out", tmp_path / "o"], capsys)
     assert code == 2 and "give --clips or --starts, not both" in err
+
+
+# --------------------------------------------------------------------------- --mix: a weighted sum of fields
+
+
+def test_a_mix_with_weight_one_is_the_gestures_own_rollout_through_the_files(multi, tmp_path, capsys):
+    common = ["--n", "3", "--steps", "8", "--solver", "rk4", "--seed", "4", "--no-plot", "--no-validity",
+              "--checkpoints", multi / "ckpt_multi", "--data", multi / "hand"]
+    code, _, err = run_main(["--gesture", "ok", "--out", tmp_path / "single", *common], capsys)
+    assert code == 0, err
+    code, stdout, err = run_main(["--mix", "ok:1,scissors:0", "--out", tmp_path / "mix", *common], capsys)
+    assert code == 0, err
+    single, mixed = load_dataset(tmp_path / "single" / "trajectories"), load_dataset(tmp_path / "mix" / "trajectories")
+    for a, b in zip(single.clips, mixed.clips):
+        assert np.array_equal(a.extra["states_std"], b.extra["states_std"]) and np.array_equal(a.keypoints, b.keypoints)
+    assert mixed.labels == ["ok1+scissors0"]
+    config = json.loads((tmp_path / "mix" / "rollout.json").read_text())
+    assert config["model_params"]["mix"] == {"ok": 1.0, "scissors": 0.0} and config["gesture"] == "ok1+scissors0"
+
+
+def test_an_even_mix_steps_along_the_average_field(multi, tmp_path, capsys):
+    out = tmp_path / "even"
+    code, _, err = run_main(["--mix", "ok:0.5,scissors:0.5", "--n", "2", "--steps", "3", "--solver", "euler", "--no-plot",
+                             "--checkpoints", multi / "ckpt_multi", "--data", multi / "hand", "--out", out], capsys)
+    assert code == 0, err
+    z = np.stack([c.extra["states_std"] for c in load_dataset(out / "trajectories").clips])
+    ok, sc = load_model(multi / "ckpt_multi" / "ok" / "krr"), load_model(multi / "ckpt_multi" / "scissors" / "krr")
+    for t in range(3):
+        np.testing.assert_allclose(z[:, t + 1], z[:, t] + 0.5 * (ok.f(z[:, t]) + sc.f(z[:, t])), rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--mix", "ok:0.5,scissors:0.6"], "--mix: weights must sum to 1, got 0.5 + 0.6 = 1.1"),
+    (["--mix", "ok:0.5,rock:0.5"], "--mix: unknown gesture 'rock'"),
+    (["--mix", "ok:1.5,scissors:-0.5"], "weights must be finite and >= 0"),
+    (["--mix", "ok=1"], "is not LABEL:WEIGHT"),
+    (["--mix", "ok:1", "--gesture", "ok"], "give --gesture or --mix, not both"),
+    ([], "give --gesture (a label, a list of labels or 'all') or --mix"),
+])
+def test_bad_mixes_are_one_clear_line_and_leave_no_output(multi, tmp_path, capsys, extra, message):
+    out = tmp_path / "bad"
+    code, _, err = run_main([*extra, "--checkpoints", multi / "ckpt_multi", "--data", multi / "hand", "--out", out], capsys)
+    assert code == 2
+    lines = [x for x in err.splitlines() if x.startswith("error:")]
+    assert len(lines) == 1 and message in lines[0], err
+    assert not out.exists()
