@@ -18,6 +18,7 @@ COMMANDS = (
     ("extract", "videos or images of a hand -> a dataset of keypoint clips"),
     ("train", "learn each gesture's dynamics from a dataset (Hydra: gesture=ok model=krr ...)"),
     ("evaluate", "cross-validate a dynamics model on every gesture, with recognition (Hydra)"),
+    ("live", "recognise gestures live as they unfold, from a video file or a camera"),
     ("rollout", "synthesise new instances of a gesture from noisy starts, any solver and speed"),
     ("sequence", "synthesise one trajectory performing several gestures in turn, blended switches, video"),
     ("compare", "compare ODE solvers and step sizes (Euler vs RK4 stability) against a reference"),
