@@ -322,6 +322,9 @@ def sidecar(model, onnx_path, kind: str, dtype: str, opset: int, checkpoint=None
         "checkpoint": None if checkpoint is None else str(checkpoint),
         "run_id": getattr(model, "run_id", None),
         "feature_spec": model.feature_spec,
+        # 2: the state is (x, v), the field's first half is v (smashg_torch.dynamics.second_order)
+        "order": int(getattr(model, "order", 1)),
+        "velocity_target": getattr(model, "velocity_target", "rate") if getattr(model, "order", 1) == 2 else None,
         "standardizer": {"mean": [float(v) for v in model.standardizer.mean],
                          "scale": [float(v) for v in model.standardizer.scale]},
         "usage": "z = (x - mean) / scale; the study's map is z <- z + delta * f(z) (one Euler step); x = z * scale + mean",

@@ -185,7 +185,9 @@ class Setup:
         return out
 
     def feature_names(self) -> list[str]:
-        return self.spec.names() if self.spec is not None else [f"x{i}" for i in range(self.model.dim)]
+        order = model_order(self.model)  # a second-order state: the positions, then their velocities
+        names = self.spec.names() if self.spec is not None else [f"x{i}" for i in range(self.model.dim // order)]
+        return names if order == 1 else names + [f"d({n})/dt" for n in names]
 
 
 def open_data(data: str) -> Dataset:
