@@ -11,7 +11,9 @@
    has, against the real clips and the mean field's rollouts from the same starts: end-pose
    spread (mean distance of the last frames to their mean, mean per-joint mm) and duration
    (frames until first within 25% of the start-to-end distance of the trajectory's own last
-   frame): mean and standard deviation. Target: sampled / real spread in 0.5-2.
+   frame): mean and standard deviation. Target: sampled / real spread in 0.5-2. Two ablations
+   (ratios end spread, duration sd): the hidden trajectory without the frame jitter, and the
+   whole one-step predictive drawn and fed back each step (the jitter as process noise).
 2. Calibration (per gesture and overall): ``--folds`` folds (clip j of a gesture -> fold j mod
    folds), a GP per gesture fitted on the other folds; the share of the held-out clips' next
    frames (one step, given the current real frame) inside the 2-sigma band, per value
@@ -38,6 +40,20 @@ from smashg_torch.dynamics import load_model  # noqa: E402
 from smashg_torch.dynamics.fitting import fit_models  # noqa: E402
 from smashg_torch.features import FeatureSpec, dataset_states  # noqa: E402
 from smashg_torch.synthesis import synthesize  # noqa: E402
+from smashg_torch.synthesis.posterior import sample_rollout, transition_std  # noqa: E402
+
+
+def fed_back(model, z0, steps, rng):
+    """Ablation: the whole one-step predictive N(z + f(z), s_f^2 + s_n^2) drawn and fed back each step."""
+    z = [np.asarray(z0, dtype=np.float64)]
+    for _ in range(steps):
+        z.append(model.step(z[-1]) + transition_std(model, z[-1], True) * rng.standard_normal(z[-1].shape))
+    return np.stack(z, axis=1)
+
+
+def hidden_only(model, z0, steps, rng):
+    """Ablation: the hidden trajectory alone (no frame jitter)."""
+    return sample_rollout(model, z0, steps, 1.0, rng, emission=False)
 
 
 def figure(models, dataset, gesture, path, n, seed):
@@ -77,16 +93,18 @@ def main(argv=None):
 
     print(f"## Spread of posterior samples vs real clips (GP: {source}; {a.samples} samples per clip, seed {a.seed})\n")
     print("| gesture | clips | end spread real / sampled / mean field (mm) | ratio | duration real / sampled / mean field "
-          "(mean +- sd, frames) | sd ratio |")
-    print("|---|---|---|---|---|---|")
+          "(mean +- sd, frames) | sd ratio | ratios, hidden only | ratios, predictive fed back |")
+    print("|---|---|---|---|---|---|---|---|")
     for g in ds.labels:
         clips = [c for c in ds.clips if c.label == g]
         r = C.spread_comparison(models[g], clips, samples=a.samples, seed=a.seed)
         R, S, M = r["real"], r["sampled"], r["mean"]
+        abl = [C.spread_comparison(models[g], clips, samples=a.samples, seed=a.seed, sampler=f) for f in (hidden_only, fed_back)]
         print(f"| {g} | {R['n']} | {R['end_spread']:.1f} / {S['end_spread']:.1f} / {M['end_spread']:.1f} | "
               f"{r['end_spread_ratio']:.2f} | {R['duration_mean']:.1f}+-{R['duration_sd']:.1f} / "
               f"{S['duration_mean']:.1f}+-{S['duration_sd']:.1f} / {M['duration_mean']:.1f}+-{M['duration_sd']:.1f} | "
-              f"{r['duration_sd_ratio']:.2f} |")
+              f"{r['duration_sd_ratio']:.2f} | " +
+              " | ".join(f"{x['end_spread_ratio']:.2f}, {x['duration_sd_ratio']:.2f}" for x in abl) + " |")
 
     def table(title, per, overall):
         print(f"\n## {title}\n")

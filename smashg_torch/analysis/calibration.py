@@ -145,10 +145,12 @@ def _trajectory_stats(frames: _Frames, trajs: list[np.ndarray]) -> dict:
 
 
 def spread_comparison(model: GestureModel, clips: list[Clip], samples: int = 4, seed: int = 0, solver: str = "map",
-                      scale: float = 1.0) -> dict:
+                      scale: float = 1.0, sampler=None) -> dict:
     """Real clips against ``samples`` posterior samples per clip and the mean field, per the
     module docstring: ``real``, ``sampled``, ``mean`` (each ``n``, ``end_spread``,
-    ``duration_mean``, ``duration_sd``) and the ratios sampled / real."""
+    ``duration_mean``, ``duration_sd``) and the ratios sampled / real. ``sampler(model, z0,
+    steps, rng)``: another way to sample (N, steps + 1, D) trajectories (default:
+    :func:`~smashg_torch.synthesis.posterior.sample_rollout` with ``solver`` and ``scale``)."""
     from ..synthesis import first_valid, rollout
     from ..synthesis.posterior import sample_rollout
 
@@ -165,7 +167,9 @@ def spread_comparison(model: GestureModel, clips: list[Clip], samples: int = 4, 
             continue
         with np.errstate(all="ignore"):
             mean.append(rollout(model, z[t0][None], steps)[0])
-            sampled.extend(sample_rollout(model, np.repeat(z[t0][None], samples, 0), steps, 1.0, rng, solver, scale))
+            z0 = np.repeat(z[t0][None], samples, 0)
+            sampled.extend(sample_rollout(model, z0, steps, 1.0, rng, solver, scale) if sampler is None
+                           else sampler(model, z0, steps, rng))
     out = {"real": _trajectory_stats(frames, real), "sampled": _trajectory_stats(frames, sampled),
            "mean": _trajectory_stats(frames, mean), "samples_per_clip": samples, "scale": scale,
            "duration_fraction": DURATION_FRACTION}
