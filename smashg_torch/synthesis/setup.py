@@ -259,8 +259,9 @@ def read_start_clips(path: str | os.PathLike, dataset: Dataset, model: GestureMo
     ``model``. The file holds one array (or one named ``keypoints`` or ``states``): raw states
     (N, D) -- for a hand model its D hand features, unstandardised -- or hand keypoints
     (N, 21, 3) in metres (hand models only); hand clips get keypoints (from raw features:
-    decoded, wrist at 0)."""
+    decoded, wrist at 0). For a second-order model each clip holds its pose twice: it starts at rest (v = 0)."""
     path = Path(path)
+    reps = model_order(model)
     arrays = read_npz(path, "start states", error=SmashgError)
     named = [k for k in ("keypoints", "states") if k in arrays]
     if named:
@@ -281,16 +282,16 @@ def read_start_clips(path: str | os.PathLike, dataset: Dataset, model: GestureMo
     if spec is None:
         if is_keypoints:
             raise SmashgError(f"{path}: holds hand keypoints, but the model was trained on {model.dim}-D state trajectories")
-        if arr.shape[1] != model.dim:
-            raise SmashgError(f"{path}: start states have D={arr.shape[1]}, but the model expects {model.dim}-D states")
-        return [Clip(f"{path.stem}[{i}]", label, np.ones(1, bool), states=arr[i:i + 1], handedness="unknown")
+        if arr.shape[1] != model.dim // reps:
+            raise SmashgError(f"{path}: start states have D={arr.shape[1]}, but the model expects {model.dim // reps}-D states")
+        return [Clip(f"{path.stem}[{i}]", label, np.ones(reps, bool), states=np.repeat(arr[i:i + 1], reps, 0), handedness="unknown")
                 for i in range(len(arr))]
     if not is_keypoints:
         if arr.shape[1] != spec.dim:
             raise SmashgError(f"{path}: start states have D={arr.shape[1]}, but the model expects {spec.dim} raw hand features "
                               f"(rotation={spec.rotation}, include_root={spec.include_root}) or keypoints (N, 21, 3)")
         arr = states_to_keypoints(arr, spec)
-    clips = [Clip(f"{path.stem}[{i}]", label, np.ones(1, bool), keypoints=arr[i:i + 1]) for i in range(len(arr))]
+    clips = [Clip(f"{path.stem}[{i}]", label, np.ones(reps, bool), keypoints=np.repeat(arr[i:i + 1], reps, 0)) for i in range(len(arr))]
     for clip in clips:
         clip_states(clip, spec)  # a degenerate hand (collinear palm, ...) is one clear error here
     return clips

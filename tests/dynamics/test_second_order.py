@@ -174,3 +174,23 @@ def test_train_and_evaluate_configs_read_the_state():
                              ("+state.speed=1", "unknown state setting")):
             with pytest.raises(ConfigError, match=message):
                 state_config(compose(name, [bad]))
+
+
+def test_a_starts_file_starts_a_second_order_model_at_rest(rng, tmp_path):
+    from smashg_torch.data import save_dataset
+    from smashg_torch.synthesis.run import RolloutSettings, run_rollouts
+
+    ds = _state_dataset(rng)
+    save_dataset(ds, tmp_path / "data")
+    fit_models(ds, ["a"], "krr", spec=None, order=2)["a"].save(tmp_path / "ckpt" / "a" / "krr")
+    np.savez(tmp_path / "starts.npz", states=np.array([[0.5, -0.2, 1.0]]))  # positions only (D = 3)
+    out = tmp_path / "r"
+    run_rollouts(RolloutSettings("a", n=1, sigma=0.0, steps=3, no_plot=True, checkpoints=str(tmp_path / "ckpt"),
+                                 data=str(tmp_path / "data"), starts=str(tmp_path / "starts.npz"), out=str(out)), "test")
+    clip = load_dataset(out / "trajectories").clips[0]
+    assert clip.states.shape == (4, 3)
+    np.testing.assert_allclose(clip.states[:2], [[0.5, -0.2, 1.0]] * 2, rtol=0, atol=1e-12)  # v = 0: the first step stays
+    with pytest.raises(SmashgError, match="expects 3-D states"):
+        np.savez(tmp_path / "bad.npz", states=np.zeros((1, 6)))
+        run_rollouts(RolloutSettings("a", n=1, no_plot=True, checkpoints=str(tmp_path / "ckpt"), data=str(tmp_path / "data"),
+                                     starts=str(tmp_path / "bad.npz"), out=str(tmp_path / "r2")), "test")
