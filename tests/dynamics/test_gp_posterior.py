@@ -103,3 +103,15 @@ def test_bad_sampling_input_is_refused():
     krr.dynamics.step_variance = lambda Z, observation_noise=True: None
     with pytest.raises(ConfigError, match="no posterior"):
         synthesize(krr, linear_clips(A, 0.1, n_clips=1, T=3), n=1, steps=3, sample="posterior")
+
+
+def test_a_sparse_gp_samples_too():
+    torch.set_num_threads(1)
+    ds = Dataset(linear_clips(A, 0.1, n_clips=3, T=30, seed=1), ["x"])
+    sparse = fit_models(ds, ["x"], "gp", {"method": "variational", "inducing": 8, "epochs": 3, "batch_size": 32}, spec=None)["x"]
+    assert sparse.dynamics.fitted_method == "variational" and has_posterior(sparse)
+    z0 = np.ones((4, 2))
+    out = sample_rollout(sparse, z0, 10, rng=0)
+    assert np.isfinite(out).all() and not np.allclose(out, rollout(sparse, z0, 10))
+    lat, pred = (sparse.dynamics.step_variance(out[:, -1], noise) for noise in (False, True))
+    assert (lat > 0).all() and (pred > lat).all()
