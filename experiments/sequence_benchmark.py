@@ -22,7 +22,11 @@ import torch
 
 from smashg_torch.data.builtin import open_dataset
 from smashg_torch.synthesis.mixing import mix_end_poses, plot_mix_end_poses
-from smashg_torch.synthesis.sequence import plot_strip, sequence_checks, synthesize_sequence
+from smashg_torch.synthesis.sequence import (
+    plot_strip,
+    sequence_checks,
+    synthesize_sequence,
+)
 from smashg_torch.synthesis.setup import load_setup
 
 
@@ -51,7 +55,7 @@ def main(argv=None):
           f"{a.return_steps} per return, blend {a.window}")
     print("| # | sequence | largest step at a switch (mm) | limit: single rollouts of the joined gestures (mm) | segments recognised |")
     print("|---:|---|---:|---:|---:|")
-    worst_ratio, hits, rows, all_switch, all_single, valid = 0.0, [], [], [], [], []
+    worst_ratio, hits, all_switch, all_single, valid = 0.0, [], [], [], []
     for i in range(a.n):
         gs = [str(rng.choice(ds.labels))]
         while len(gs) < 3:

@@ -10,8 +10,8 @@ first frame plus N(0, sigma^2) noise); each runs for ``--steps`` frames; then a 
 of ``--return-steps`` frames pulls the hand back toward the next gesture's start (the mean
 first frame of its training clips: the shared fist of the built-in data) at a speed that
 covers the way back in about three quarters of the return (or ``--return-speed``), and the
-next gesture's field takes over. Every hand-over blends the two fields with a cosine ramp over ``--window`` frames, so
-nothing jumps; the whole schedule is one time-dependent field integrated by ``--solver``.
+next gesture's field takes over. Every hand-over blends the two fields with a cosine ramp
+over ``--window`` frames, so nothing jumps; the whole schedule is one time-dependent field integrated by ``--solver``.
 ``--return-steps 0``: the next gesture's field takes over directly from the current state.
 
 Writes to OUT (default ``runs/sequence/<g1+g2+...>_<model>_<solver>_d<delta>``):

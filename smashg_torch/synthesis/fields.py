@@ -218,5 +218,5 @@ class ScheduledField(VectorField):
             out = v if out is None else out + v
         return out
 
-    def f(self, z: torch.Tensor) -> torch.Tensor:  # noqa: ARG002
+    def f(self, z: torch.Tensor) -> torch.Tensor:
         raise SmashgError("a scheduled field depends on time; integrate it (forward(t, z))")

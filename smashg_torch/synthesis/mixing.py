@@ -19,7 +19,7 @@ from ..data.dataset import Dataset
 from ..dynamics import DynamicsModel, GestureModel
 from ..errors import ConfigError, SmashgError
 from ..labels import resolve_label
-from .fields import MixedField, Space, WEIGHT_TOL, check_weights, common_space
+from .fields import WEIGHT_TOL, MixedField, Space, check_weights, common_space
 
 MIX_HELP = ("roll out a weighted sum of gesture fields instead of one gesture: LABEL:WEIGHT,... with weights >= 0 "
             "that sum to 1 (e.g. ok:0.5,paper:0.5); the starts are those of the largest weight's gesture; instead of --gesture")
@@ -112,7 +112,7 @@ class MixedDynamics(DynamicsModel):
     def arrays(self) -> dict:
         return {}
 
-    def set_arrays(self, arrays) -> None:  # noqa: ARG002
+    def set_arrays(self, arrays) -> None:
         raise SmashgError("a mix is made from its gestures' checkpoints, not loaded")
 
 

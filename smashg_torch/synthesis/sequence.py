@@ -37,8 +37,8 @@ import numpy as np
 from ..data.dataset import Clip, Dataset
 from ..dynamics import GestureModel, integrate
 from ..errors import SmashgError
-from ..labels import resolve_label
 from ..features import FeatureSpec, clip_states, states_to_keypoints
+from ..labels import resolve_label
 from .fields import ReturnField, ScheduledField, Space, common_space
 from .instances import first_valid, synthesize
 
@@ -368,7 +368,16 @@ def check_sequence_settings(s: SequenceSettings) -> list[str]:
     """Refuse bad settings before any work; the gesture names as given."""
     from ..errors import ConfigError
     from ..fileio import check_out
-    from .setup import MAX_DELTA, check_model_name, check_positive, check_solver, check_starts, check_steps, check_tolerance, check_values
+    from .setup import (
+        MAX_DELTA,
+        check_model_name,
+        check_positive,
+        check_solver,
+        check_starts,
+        check_steps,
+        check_tolerance,
+        check_values,
+    )
 
     names = [x.strip() for x in str(s.gestures).split(",") if x.strip()]
     if not names:

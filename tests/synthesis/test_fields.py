@@ -5,8 +5,15 @@ import torch
 
 from smashg_torch.dynamics import GestureModel, Standardizer, VectorField, integrate
 from smashg_torch.errors import SmashgError
-from smashg_torch.synthesis.fields import (MixedField, RebasedField, ReturnField, ScheduledField, check_weights, common_space,
-                                           cosine_ramp)
+from smashg_torch.synthesis.fields import (
+    MixedField,
+    RebasedField,
+    ReturnField,
+    ScheduledField,
+    check_weights,
+    common_space,
+    cosine_ramp,
+)
 
 
 class Linear(VectorField):

@@ -5,7 +5,13 @@ from support.gesture_models import six_gestures
 
 from smashg_torch.errors import ConfigError
 from smashg_torch.synthesis import synthesize
-from smashg_torch.synthesis.mixing import main_gesture, mix_end_poses, mix_label, mixed_model, parse_mix
+from smashg_torch.synthesis.mixing import (
+    main_gesture,
+    mix_end_poses,
+    mix_label,
+    mixed_model,
+    parse_mix,
+)
 
 
 @pytest.fixture(scope="module")

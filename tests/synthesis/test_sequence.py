@@ -4,11 +4,19 @@ import pytest
 from support.gesture_models import six_gestures
 
 from smashg_torch.errors import SmashgError
-from smashg_torch.synthesis import synthesize
-from smashg_torch.synthesis.sequence import (RETURN, frame_steps, plan_phases, recognise_segments, single_rollout_steps,
-                                             start_state, switch_steps, synthesize_sequence)
-from smashg_torch.synthesis.fields import common_space
 from smashg_torch.features import FeatureSpec
+from smashg_torch.synthesis import synthesize
+from smashg_torch.synthesis.fields import common_space
+from smashg_torch.synthesis.sequence import (
+    RETURN,
+    frame_steps,
+    plan_phases,
+    recognise_segments,
+    single_rollout_steps,
+    start_state,
+    switch_steps,
+    synthesize_sequence,
+)
 
 
 @pytest.fixture(scope="module")
@@ -80,3 +88,28 @@ def test_bad_schedules_are_refused(six):
         synthesize_sequence(models, ["ok", "paper"], starts, steps=3, return_steps=5, window=4)
     with pytest.raises(SmashgError, match="no model for gesture"):
         synthesize_sequence(models, ["ok", "rock"], starts)
+
+
+def test_gestures_with_their_own_standardisers_are_combined_through_the_raw_features(six, tmp_path):
+    from smashg_torch.dynamics.fitting import fit_models
+    from smashg_torch.features import split_holdout
+
+    ds, _, _ = six
+    train_idx, _ = split_holdout(ds, 1)
+    own = fit_models(ds, ["ok", "paper", "scissors"], "krr", spec=FeatureSpec(), train_idx=train_idx, standardizer={"per": "label"})
+    starts = {g: [c for c in ds.by_label(g) if c.name in m.info["train_clips"]] for g, m in own.items()}
+    assert not np.array_equal(own["ok"].standardizer.mean, own["paper"].standardizer.mean)
+    seq = synthesize_sequence(own, ["ok", "paper"], starts, n=2, seed=1, steps=30, return_steps=30, solver="rk4")
+    assert seq.settings["shared_standardizer"] is False
+    single = synthesize(own["ok"], starts["ok"], n=2, seed=1, steps=30, solver="rk4")
+    np.testing.assert_allclose(seq.z[:, :31], single.z, rtol=0, atol=1e-12)  # the first gesture's space is the common one
+    # past the blend window the paper segment takes the step paper's own model takes from the same raw hand
+    k = seq.phases[2]["start"] + 4  # past the blend window
+    x = own["ok"].standardizer.inverse(seq.z[:, k])
+    v_seq = (seq.z[:, k + 1] - seq.z[:, k])
+    z_paper = own["paper"].standardizer.transform(x)
+    from smashg_torch.dynamics import integrate
+
+    z1 = integrate(own["paper"].field(), z_paper, 1, 1.0, "rk4").numpy()[:, 1]
+    v_own = own["ok"].standardizer.transform(own["paper"].standardizer.inverse(z1)) - seq.z[:, k]
+    np.testing.assert_allclose(v_seq, v_own, rtol=1e-6, atol=1e-8)
