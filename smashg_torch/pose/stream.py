@@ -88,12 +88,26 @@ def parse_source(source) -> int | Path:
     return Path(text)
 
 
+def _quietly(factory, *args):
+    """``factory(*args)`` with OpenCV's own warnings (failed camera probes) silenced: the
+    failure is reported once, by :func:`open_source`."""
+    logging = getattr(getattr(cv2, "utils", None), "logging", None)
+    if logging is None:
+        return factory(*args)
+    level = logging.getLogLevel()
+    logging.setLogLevel(logging.LOG_LEVEL_SILENT)
+    try:
+        return factory(*args)
+    finally:
+        logging.setLogLevel(level)
+
+
 def open_source(source, fps: float | None = None, capture_factory=cv2.VideoCapture) -> FrameSource:
     """Open ``source`` (see :func:`parse_source`); raises :class:`StreamError` when it cannot
     be opened, or (a file) its first frame cannot be read. ``fps`` overrides the frame rate."""
     where = parse_source(source)
     if isinstance(where, int):
-        cap = capture_factory(where)
+        cap = _quietly(capture_factory, where)
         if not cap.isOpened():
             cap.release()
             raise StreamError(f"camera {where}: cannot open it (no camera with that index, no permission, or in use)")

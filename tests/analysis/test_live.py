@@ -1,0 +1,127 @@
+"""The live recogniser: onset, confidence, a decision on a known clip before it ends; run_live over a stream."""
+import numpy as np
+import pytest
+
+from smashg_torch.analysis.live import LiveRecogniser, LiveSettings, confidence, hand_keypoints, load_gesture_models, run_live
+from smashg_torch.errors import SmashgError
+
+
+@pytest.fixture(scope="module")
+def builtin_models():
+    """krr per gesture on the built-in generator's clips 0 and 1 (clip 2 of each held out)."""
+    import torch
+
+    from smashg_torch.data.synthetic import generate_dataset
+    from smashg_torch.dynamics.fitting import fit_models
+    from smashg_torch.features import FeatureSpec
+
+    torch.set_num_threads(1)
+    ds = generate_dataset(n_clips=3, seed=1)
+    train = [i for i, c in enumerate(ds.clips) if not c.name.endswith("2")]
+    return ds, fit_models(ds, ds.labels, "krr", spec=FeatureSpec(), train_idx=train)
+
+
+@pytest.mark.parametrize("kind", ["clean", "noisy"])
+def test_the_decision_on_a_known_clip_comes_before_the_clip_ends(builtin_models, kind):
+    ds, models = builtin_models
+    clip = next(c for c in ds.clips if c.name == "paper_002")  # held out
+    kp = clip.extra["keypoints_clean"] if kind == "clean" else clip.keypoints
+    rec = LiveRecogniser(models)
+    updates = [rec.update(t, kp[t] if (kind == "clean" or clip.mask[t]) else None) for t in range(len(clip))]
+    assert rec.decisions, "no decision"
+    gesture, onset, frame = rec.decisions[0]
+    assert gesture == "paper"
+    assert onset < frame < len(clip) - 1  # decided while the clip still runs
+    decided = [u for u in updates if u.new_decision]
+    assert len(decided) == 1 and decided[0].frame == frame and decided[0].confidence >= rec.settings.confidence
+    assert all(u.best is None for u in updates[:onset])  # nothing is scored while resting
+
+
+def test_a_resting_hand_starts_nothing(builtin_models):
+    ds, models = builtin_models
+    fist = ds.clips[0].extra["keypoints_clean"][0]
+    rec = LiveRecogniser(models)
+    for t in range(20):
+        u = rec.update(t, fist)
+    assert u.onset is None and u.best is None and not rec.decisions
+
+
+def test_confidence_grows_with_consistent_evidence():
+    rng = np.random.default_rng(0)
+    assert confidence(np.ones(10), np.ones(10)) == 0.5
+    best = rng.normal(1.0, 0.1, 20)
+    assert confidence(best, best + 0.2) > 0.99
+    assert confidence(best[:3], best[:3] + rng.normal(0.0, 0.3, 3)) < 0.99
+    assert confidence(best[:1], best[:1] + 1) == 0.5  # one pair is no evidence
+
+
+def test_bad_settings_and_models_are_refused(builtin_models, tmp_path):
+    _, models = builtin_models
+    with pytest.raises(SmashgError, match="window"):
+        LiveSettings(window=2).check()
+    with pytest.raises(SmashgError, match="confidence"):
+        LiveSettings(confidence=1.0).check()
+    with pytest.raises(SmashgError, match="no gesture models"):
+        LiveRecogniser({})
+    with pytest.raises(SmashgError, match="no such folder"):
+        load_gesture_models(tmp_path / "none")
+    models["ok"].save(tmp_path / "ck" / "ok" / "krr")
+    with pytest.raises(SmashgError, match="1 krr model"):
+        load_gesture_models(tmp_path / "ck")
+    models["paper"].save(tmp_path / "ck" / "paper" / "krr")
+    assert sorted(load_gesture_models(tmp_path / "ck")) == ["ok", "paper"]
+
+
+def test_a_right_hand_is_mirrored_into_the_left_convention():
+    from smashg_torch.pose.result import HandResult
+
+    world = np.arange(63, dtype=float).reshape(21, 3)
+    right = HandResult(np.zeros((21, 3)), world, 1.0, 0.1, (10, 10))  # 'Left' label, unmirrored view: a right hand
+    left = HandResult(np.zeros((21, 3)), world, 1.0, 0.9, (10, 10))
+    assert np.allclose(hand_keypoints(right)[:, 0], -world[:, 0])
+    assert np.allclose(hand_keypoints(left), world)
+    assert hand_keypoints(None) is None
+
+
+class _ReplayEstimator:
+    """A stand-in pose backend: the clip's keypoints, one per frame, slowly (as if estimating)."""
+
+    def __init__(self, keypoints, delay=0.0):
+        from smashg_torch.pose.result import HandResult
+
+        self.results = [HandResult(np.zeros((21, 3)), k, 1.0, 0.9, (32, 32)) for k in keypoints]
+        self.delay, self.k = delay, 0
+
+    def estimate(self, frame):
+        import time
+
+        time.sleep(self.delay)
+        index = int(frame[0, 0, 0]) if self.delay == 0 else self.k
+        self.k += 1
+        return self.results[min(index, len(self.results) - 1)]
+
+
+def _video(tmp_path, n, fps=15.0):
+    from support.videos import write_video
+
+    return write_video(tmp_path / "v.avi", [np.full((32, 32, 3), k, np.uint8) for k in range(n)], fps=fps, fourcc="MJPG")
+
+
+def test_run_live_over_a_video_file_decides_and_reports_latency(builtin_models, tmp_path):
+    ds, models = builtin_models
+    clip = next(c for c in ds.clips if c.name == "paper_002")
+    video = _video(tmp_path, len(clip))
+    report = run_live(video, _ReplayEstimator(clip.extra["keypoints_clean"]), models, realtime=False)
+    assert report.processed == len(clip) and report.frames_dropped == 0
+    assert report.decisions and report.decisions[0][0] == "paper"
+    assert len(report.latency_ms) == len(clip) and min(report.latency_ms) >= 0
+
+
+def test_run_live_in_real_time_drops_frames_when_the_estimator_is_slow(builtin_models, tmp_path):
+    ds, models = builtin_models
+    clip = next(c for c in ds.clips if c.name == "paper_002")
+    video = _video(tmp_path, 30, fps=150.0)  # 150 fps source, estimator 20 ms a frame
+    settings = LiveSettings(model_fps=150.0)
+    report = run_live(video, _ReplayEstimator(clip.extra["keypoints_clean"], delay=0.02), models, settings, realtime=True, buffer=2)
+    assert report.frames_dropped > 0 and report.max_buffered <= 2
+    assert report.processed + report.frames_dropped == report.frames_read == 30
