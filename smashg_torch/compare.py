@@ -5,27 +5,7 @@
 
 For every step size delta and fixed-step solver, the same starts (first frames of the
 gesture's training clips plus noise, as in ``smashg_torch.rollout``) are integrated over the
-same time span ``[0, horizon]`` (horizon / delta steps, so all runs end at the same time; each
-delta must divide the horizon) and compared with an adaptive dopri5 reference (rtol 1e-9,
-atol 1e-11) evaluated at the same times. Time is in frames of the training data (Euler with
-delta 1 is the study's map). All integration is done in float64. Metrics per (solver, delta),
-in standardised units (each feature scaled to unit variance over the training frames):
-
-- ``jitter``: mean over starts, interior times and features of the squared second difference
-  divided by delta^2, i.e. of the finite-difference acceleration ``(z[k+1] - 2 z[k] +
-  z[k-1]) / delta^2`` squared -- per unit time^2, so runs at different deltas compare;
-  ``ref_jitter`` is the same for the reference sampled on the same grid (what a perfect solver
-  would score); jitter well above it is solver-made zig-zag;
-- ``deviation``: RMS over starts, times ``t = delta .. horizon`` and features of the
-  difference from the reference at the same times; ``deviation_final``: the same at
-  ``t = horizon`` only;
-- ``diverged``: some value is not finite, or some ``|z|`` exceeds the bound ``bound_factor``
-  (default 3) times the largest ``|z|`` of the model's training frames; ``diverged_at``: the
-  first time that happens (NaN if never); ``max_abs_z``: the largest ``|z|`` reached;
-- ``t_terminal``: per start, the first grid time at which the trajectory's RMS distance (over
-  features) from the reference's final state is within ``terminal_tol`` (default 0.25);
-  the mean over the starts that get there (``reached`` counts them; NaN if none does);
-  ``ref_t_terminal`` is the same for the reference on the same grid.
+same time span and compared with a tight dopri5 reference; the metrics are below.
 
 Writes to OUT (default ``runs/compare/<gesture>_<model>``), atomically: ``compare.csv``,
 ``compare.md`` (the table, which is also printed), ``compare.json`` (configuration,
@@ -36,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 
+from .analysis import solver_comparison
 from .analysis.solver_comparison import (BOUND_FACTOR, DEFAULT_DELTAS, DEFAULT_SOLVERS, REF_ATOL, REF_RTOL, TERMINAL_TOL,
                                          ComparisonSettings, compare_checkpoint, reference_line)
 from .cli import ArgumentParser, user_errors
@@ -45,8 +26,10 @@ from .synthesis.setup import MAX_DURATION, MAX_N, MAX_SEED, MAX_STEPS, MAX_VALUE
 
 
 def parse_args(argv=None):
+    lib = solver_comparison.__doc__
+    metrics = lib[lib.index("Metrics per"):lib.index(":func:`compare_checkpoint`")].rstrip()  # defined once, in the library
     p = ArgumentParser(prog="python -m smashg_torch.compare", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
-                       epilog=(f"Limits (checked before any work): horizon <= {MAX_DURATION:g}, horizon / delta <= {MAX_STEPS} steps "
+                       epilog=metrics + "\n\n" + (f"Limits (checked before any work): horizon <= {MAX_DURATION:g}, horizon / delta <= {MAX_STEPS} steps "
                                f"per run (raise with --max-steps), n <= {MAX_N}, seed in 0 .. {MAX_SEED}, ref-rtol and ref-atol >= "
                                f"{MIN_TOL:g}, every run's n x (steps + 1) x D together <= {MAX_VALUES:g} numbers."))
     add_setup_args(p)

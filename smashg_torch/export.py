@@ -4,14 +4,8 @@
                                   [--out PATH.onnx] [--float32] [--opset 17]
                                   [--rollout-steps N [--delta 1.0] [--solver euler]]
 
-Two kinds of graph, both with a dynamic batch axis:
-
-- a *field* graph ``z (B, D) -> dz (B, D)``, the vector field ``dz/dt = f(z)`` over
-  standardised states (:func:`export_field`); integrate it with :func:`onnx_rollout`, which
-  takes the fixed steps torchdiffeq takes (Euler, midpoint, and torchdiffeq's "rk4", the
-  3/8-rule variant), so the two agree to rounding;
-- a *rollout* graph ``z0 (B, D) -> trajectory (B, steps + 1, D)``: a fixed number of solver
-  steps unrolled into one graph (:func:`export_rollout`); one call rolls out every start.
+Two kinds of graph, a field and a whole rollout (described below, from
+:mod:`smashg_torch.dynamics.onnx`).
 
 The command writes ``field.onnx`` (``field_float32.onnx`` with ``--float32``; ``rollout_<solver>
 _<steps>[_float32].onnx`` with ``--rollout-steps``) into the checkpoint folder
@@ -31,14 +25,17 @@ import argparse
 import json
 
 from .cli import ArgumentParser, user_errors
+from .dynamics import onnx as onnx_lib
 from .dynamics.onnx import (DEFAULT_OPSET, FIXED_SOLVERS, MAX_DELTA, MAX_ROLLOUT_STEPS, check_export_args, export_checkpoint,
                             find_checkpoint)
 
 
 def parse_args(argv=None):
+    lib = onnx_lib.__doc__
+    graphs = lib[lib.index("Two kinds of graph"):].split("\n\n", 2)  # defined once, in the library
     p = ArgumentParser(prog="python -m smashg_torch.export", description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter,
-                       epilog=f"Limits (checked before any work): --rollout-steps <= {MAX_ROLLOUT_STEPS}, "
+                       epilog="\n\n".join(graphs[:2]) + "\n\n" + f"Limits (checked before any work): --rollout-steps <= {MAX_ROLLOUT_STEPS}, "
                               f"0 < --delta <= {MAX_DELTA:g}; --out must be a file name in a writable folder.")
     p.add_argument("--gesture", required=True, help="the gesture the model was trained on (e.g. ok, thumbs-up, all)")
     p.add_argument("--model", default="krr", help="model name (default: krr)")

@@ -30,6 +30,17 @@ def rng():
     return np.random.default_rng(1234)
 
 
+def run_python(args, cwd, timeout=300):
+    """``python ARGS`` in a subprocess from ``cwd``, this checkout first on the path; returns the
+    CompletedProcess (text output captured)."""
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    return subprocess.run([sys.executable, *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
+
+
 def run_main(main, argv, capsys):
     """Run a command's ``main(argv)`` in-process; returns (exit code, stdout, stderr)."""
     try:

@@ -1,19 +1,15 @@
 """python -m smashg_torch.demo: end to end on small data, and its bad-input messages."""
 import json
-import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
-from conftest import ROOT
+from conftest import run_python
 
 from smashg_torch.data.synthetic import write_builtin_dataset
 
 
 def run(args, cwd):
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    return subprocess.run([sys.executable, "-m", *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=300)
+    return run_python(["-m", *args], cwd)
 
 
 @pytest.fixture(scope="module")

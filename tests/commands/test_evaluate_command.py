@@ -1,12 +1,9 @@
 """python -m smashg_torch.evaluate: the report it writes, and its bad-input messages."""
 import json
-import os
-import subprocess
-import sys
 from collections import Counter
 
 import pytest
-from conftest import ROOT
+from conftest import run_python
 from support.circles import state_dataset
 
 from smashg_torch.data import load_dataset, save_dataset
@@ -18,8 +15,7 @@ KEYS = {"version", "dataset", "kind", "units", "labels", "model", "folds", "leav
 
 
 def run(args, cwd):
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    return subprocess.run([sys.executable, *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=300)
+    return run_python(args, cwd)
 
 
 @pytest.fixture(scope="module")

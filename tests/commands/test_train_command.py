@@ -1,12 +1,9 @@
 """python -m smashg_torch.train: end to end on small data, what it prints, and its bad-input messages."""
 import json
-import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
-from conftest import ROOT
+from conftest import run_python
 
 from smashg_torch import train
 from smashg_torch.config import compose
@@ -15,8 +12,7 @@ from smashg_torch.data.synthetic import write_builtin_dataset
 
 
 def run(args, cwd):
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    return subprocess.run([sys.executable, "-m", *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=300)
+    return run_python(["-m", *args], cwd)
 
 
 @pytest.fixture(scope="module")
