@@ -50,7 +50,7 @@ class RolloutSettings:
     ``mix``: ``LABEL:WEIGHT,...`` -- roll out the weighted sum of those gestures' fields
     (:mod:`.mixing`) instead of ``gesture``."""
 
-    gesture: str | None
+    gesture: str | None = None
     model: str = "krr"
     n: int | None = None
     sigma: float = 0.1
