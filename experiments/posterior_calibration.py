@@ -18,8 +18,8 @@
    folds), a GP per gesture fitted on the other folds; the share of the held-out clips' next
    frames (one step, given the current real frame) inside the 2-sigma band, per value
    (frame x feature; nominal 95.45%), per frame (the whole frame inside the ellipsoid of the
-   same probability), and the rms of the standardised residuals (1 = honest). The same on the
-   training clips (in-sample) for comparison.
+   same probability), and the rms of the standardised residuals (1 = honest). The same on every
+   clip under the GP of section 1 for comparison (mostly in-sample).
 3. ``--figure``: Figure 4 of one gesture with mean +- 2 sd bands of posterior samples.
 """
 from __future__ import annotations
@@ -117,7 +117,8 @@ def main(argv=None):
     in_per = {g: C.coverage_of(C.standardised_residuals(models[g], [c for c in ds.clips if c.label == g])) for g in ds.labels}
     in_all = C.coverage_of(np.concatenate([C.standardised_residuals(models[g], [c for c in ds.clips if c.label == g])
                                            for g in ds.labels]))
-    table("One-step 2-sigma band on the training clips (in-sample)", in_per, in_all)
+    table("One-step 2-sigma band on every clip under the GP of section 1 (" +
+          ("its training clips and the clips train held out)" if a.checkpoints else "in-sample: every clip trained it)"), in_per, in_all)
     if not a.no_calibration:
         cal = C.heldout_calibration(ds, "gp", folds=a.folds)
         table(f"One-step 2-sigma band on held-out clips ({cal['folds']} folds)", cal["per_gesture"], cal["overall"])
