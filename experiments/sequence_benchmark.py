@@ -84,8 +84,16 @@ def main(argv=None):
                 ("limit_frames", "frames over limits"), ("consistency", "encode/decode")]
         print("\n| hand validity | " + " | ".join(t for _, t in keys) + " |")
         print("|---|" + "---:|" * len(keys))
-        for name, part in (("sequences (mean over sequences)", "synthesis"), ("real start clips", "real")):
-            vals = [np.mean([v[part][key] for v in valid if key in v[part]]) if any(key in v[part] for v in valid) else float("nan")
+        from smashg_torch.analysis import validity as V
+        from smashg_torch.synthesis import synthesize
+
+        single = []
+        for g in ds.labels:  # the same gestures rolled out alone, as `rollout --solver rk4` reports them
+            syn = synthesize(models[g], starts[g], n=5, sigma=0.1, steps=a.steps, delta=a.delta, seed=a.seed, solver=a.solver)
+            single.append({"synthesis": V.synthesis_validity(syn, models[g], starts[g])})
+        for name, part, rows in (("sequences (mean over sequences)", "synthesis", valid), ("single rollouts (mean over gestures)",
+                                 "synthesis", single), ("real start clips", "real", valid)):
+            vals = [np.mean([v[part][key] for v in rows if key in v[part]]) if any(key in v[part] for v in rows) else float("nan")
                     for key, _ in keys]
             print(f"| {name} | " + " | ".join(f"{x:.3g}" for x in vals) + " |")
     if a.figures:
