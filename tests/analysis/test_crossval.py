@@ -14,7 +14,7 @@ from smashg_torch.dynamics.krr import KRRDynamics
 from smashg_torch.errors import SmashgError
 
 KEYS = {"version", "dataset", "kind", "units", "labels", "model", "folds", "leave_one_out", "k", "recognition",
-        "per_gesture", "overall", "clips", "fold_assignments", "timing", "machine", "validity"}
+        "per_gesture", "overall", "clips", "fold_assignments", "timing", "machine", "validity", "state"}
 CLIP_KEYS = {"name", "label", "fold", "one_step", "one_step_static", "k_step", "horizon", "rollout", "dtw", "final",
              "predicted", "scores"}
 

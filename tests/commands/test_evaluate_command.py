@@ -11,7 +11,7 @@ from smashg_torch.data.synthetic import write_builtin_dataset
 
 #: the top-level keys of metrics.json
 KEYS = {"version", "dataset", "kind", "units", "labels", "model", "folds", "leave_one_out", "k", "recognition",
-        "per_gesture", "overall", "clips", "fold_assignments", "timing", "machine", "validity"}
+        "per_gesture", "overall", "clips", "fold_assignments", "timing", "machine", "validity", "state"}
 
 
 def run(args, cwd):
