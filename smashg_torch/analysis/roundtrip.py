@@ -155,37 +155,60 @@ class RoundtripRow:
         return (self.live_frame + 1) / self.frames if self.live_frame is not None else float("nan")
 
 
-def run_roundtrip(clips: list[Clip], models: dict[str, GestureModel], out, *, background: str = "dark",
-                  size=(640, 480), fill: float = 0.5, settings: LiveSettings | None = None, threads: int | None = 1,
-                  progress: bool = False, log=None) -> list[RoundtripRow]:
-    """Render ``clips`` as videos under ``out/videos/<label>/<name>.mp4``, extract them with the
-    shipped pose models (``out/extracted``), and recognise them in batch and live."""
-    from ..data.dataset import load_dataset
-    from ..pose.extract import ExtractOptions, extract, make_backend
+def render_and_extract(clips: list[Clip], out, *, background: str = "dark", size=(640, 480), fill: float = 0.5,
+                       threads: int | None = 1, progress: bool = False, log=None) -> tuple[dict, dict, Path]:
+    """Render ``clips`` as videos ``out/videos/<label>/<name>.mp4`` and extract them with the
+    shipped pose models into ``out/extracted``: (truth keypoints by (label, name), recovered
+    clips by (label, name) -- missing where no hand was found --, the videos folder)."""
+    from ..pose.extract import ExtractOptions, extract
     from ..rendering.mesh import MeshRenderer
 
     out = Path(out)
     videos = out / "videos"
     background_image(background, size)  # a bad name fails before any work
-    hand = "builtin"  # fitted per clip, on the clip's side
-    truths, rows = {}, []
+    truths = {}
     with MeshRenderer(size) as renderer:
         for i, clip in enumerate(clips):
             path = videos / clip.label / f"{clip.name}.mp4"
-            truths[(clip.label, clip.name)] = render_clip(clip, path, renderer=renderer, hand=hand, background=background,
+            truths[(clip.label, clip.name)] = render_clip(clip, path, renderer=renderer, hand="builtin", background=background,
                                                           fill=fill, seed=i)
-            rows.append(RoundtripRow(clip.name, clip.label, len(clip)))
             if log:
                 log(f"rendered {path}")
     options = ExtractOptions(long_gaps="mask", max_gap=3, min_frames=2)
-    extracted = {}
     try:
         ds = extract(videos, out / "extracted", options=options, skip_bad=True, progress=progress, threads=threads,
                      overwrite=True, log=lambda *_: None)
-        extracted = {(c.label, c.name): c for c in ds.clips}
     except SmashgError as exc:  # no hand in any video
-        for row in rows:
-            row.notes.append(str(exc))
+        if log:
+            log(f"warning: {exc}")
+        return truths, {}, videos
+    return truths, {(c.label, c.name): c for c in ds.clips}, videos
+
+
+def recovered_clips(clips: list[Clip], out, **kwargs) -> Dataset:
+    """The clips as the pose models recover them from their rendered videos (a dataset to
+    train gesture models on the estimator's own keypoints)."""
+    _, extracted, _ = render_and_extract(clips, out, **kwargs)
+    if not extracted:
+        raise SmashgError("the pose models found no hand in any rendered video")
+    got = list(extracted.values())
+    return Dataset(got, sorted({c.label for c in got}))
+
+
+def run_roundtrip(clips: list[Clip], models: dict[str, GestureModel], out, *, background: str = "dark",
+                  size=(640, 480), fill: float = 0.5, settings: LiveSettings | None = None, threads: int | None = 1,
+                  progress: bool = False, log=None, rendered: tuple | None = None) -> list[RoundtripRow]:
+    """Render ``clips`` as videos under ``out/videos/<label>/<name>.mp4``, extract them with the
+    shipped pose models (``out/extracted``), and recognise them in batch and live with
+    ``models``. ``rendered``: what :func:`render_and_extract` returned for these clips before
+    (to score another set of models without rendering again)."""
+    from ..pose.extract import make_backend
+
+    if rendered is None:
+        rendered = render_and_extract(clips, out, background=background, size=size, fill=fill, threads=threads,
+                                      progress=progress, log=log)
+    truths, extracted, videos = rendered
+    rows = [RoundtripRow(c.name, c.label, len(c)) for c in clips]
     estimator = make_backend("mediapipe", tracking=True, threads=threads)
     for row in rows:
         truth = truths[(row.label, row.name)]
@@ -255,3 +278,46 @@ def holdout_clips(dataset: Dataset, per_gesture: int) -> tuple[list[int], list[i
     from ..features import split_holdout
 
     return split_holdout(dataset, per_gesture)
+
+
+def strip_figure(videos, extracted: dict, keys: list[tuple[str, str]], path, width: int = 240) -> Path:
+    """A PNG: for each (label, name) in ``keys`` a row of its video's first, middle and last
+    frames with the landmarks the pose models found drawn over them (green; none: no hand)."""
+    import cv2
+
+    from ..fileio import atomic_write
+    from ..layout import BONES
+
+    rows = []
+    for label, name in keys:
+        cap = cv2.VideoCapture(str(Path(videos) / label / f"{name}.mp4"))
+        frames = []
+        while True:
+            ok, f = cap.read()
+            if not ok:
+                break
+            frames.append(f)
+        cap.release()
+        if not frames:
+            continue
+        got = extracted.get((label, name))
+        where = {}
+        if got is not None:
+            det = got.mask & ~np.asarray(got.extra["interpolated"], dtype=bool)
+            where = {int(i): got.extra["image_keypoints"][k] for k, i in enumerate(got.extra["frame_index"]) if det[k]}
+        cells = []
+        for t in (0, len(frames) // 2, len(frames) - 1):
+            img = frames[t].copy()
+            pts = where.get(t)
+            if pts is not None:
+                for a, b in BONES:
+                    cv2.line(img, tuple(int(v) for v in pts[a, :2]), tuple(int(v) for v in pts[b, :2]), (60, 220, 60), 2, cv2.LINE_AA)
+            cv2.putText(img, f"{label} {t + 1}/{len(frames)}{'' if pts is not None else ' no hand'}", (8, 24),
+                        cv2.FONT_HERSHEY_SIMPLEX, 0.7, (255, 255, 255), 2, cv2.LINE_AA)
+            h = int(round(img.shape[0] * width / img.shape[1]))
+            cells.append(cv2.resize(img, (width, h), interpolation=cv2.INTER_AREA))
+        rows.append(np.concatenate(cells, axis=1))
+    if not rows:
+        raise SmashgError("no video frames to draw")
+    sheet = np.concatenate(rows, axis=0)
+    return atomic_write(path, lambda tmp: cv2.imwrite(tmp + ".png", sheet) and Path(tmp + ".png").replace(tmp))
