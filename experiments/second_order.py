@@ -113,7 +113,12 @@ def builtin_rows(models: list[str], folds: int, data: str, out: Path, clean: boo
     return rows
 
 
-def lasa_rows(models: list[str], folds: int) -> tuple[list[dict], dict]:
+FIGURE_SHAPES = ("CShape", "GShape", "Multi_Models_2", "Snake")
+
+
+def lasa_rows(models: list[str], folds: int, paths: dict | None = None) -> tuple[list[dict], dict]:
+    """``paths``: filled with {(shape, order): (demos, held-out demo, its rollout)} for the
+    first model's fold-0 rollouts of :data:`FIGURE_SHAPES`."""
     from tqdm.auto import tqdm
 
     from smashg_torch.analysis.evaluation import dtw_distance, first_frame_rollout
@@ -146,6 +151,8 @@ def lasa_rows(models: list[str], folds: int) -> tuple[list[dict], dict]:
                             t_first, traj = first_frame_rollout(model, clip)
                             path = model.positions(model.standardizer.inverse(traj))
                             errs[j] = dtw_distance(path, clip.states[t_first:]) if np.isfinite(path).all() else np.inf
+                        if paths is not None and name == models[0] and shape in FIGURE_SHAPES and j == test[0] and fold == 0:
+                            paths[(shape, order)] = ([c.states for c in ds.clips], clip.states, path)
                 errors[shape] = [float(e) if np.isfinite(e) else float("inf") for e in errs]
             means = np.array([np.mean(v) for v in errors.values()])
             rows.append({"model": name, "order": order, "mean": float(np.mean(means)), "median": float(np.median(means)),
@@ -155,6 +162,36 @@ def lasa_rows(models: list[str], folds: int) -> tuple[list[dict], dict]:
         a, b = per_shape[f"{name}_o1"], per_shape[f"{name}_o2"]
         rows[-1]["better_shapes"] = int(sum(np.mean(b[s]) < np.mean(a[s]) for s in shapes))
     return rows, per_shape
+
+
+def draw_lasa(paths: dict, model: str, path: Path) -> Path:
+    """Demos (grey), the held-out demo (black) and its rollouts of order 1 (blue) and 2 (red), per shape."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    shapes = [s for s in FIGURE_SHAPES if (s, 1) in paths and (s, 2) in paths]
+    fig, axes = plt.subplots(1, len(shapes), figsize=(3.6 * len(shapes), 3.6), squeeze=False)
+    for ax, shape in zip(axes[0], shapes):
+        demos, held, _ = paths[(shape, 1)]
+        for d in demos:
+            ax.plot(d[:, 0], d[:, 1], color="0.8", lw=1)
+        ax.plot(held[:, 0], held[:, 1], color="k", lw=1.5, label="held-out demo")
+        for order, colour in ((1, "tab:blue"), (2, "tab:red")):
+            p = paths[(shape, order)][2]
+            ax.plot(p[:, 0], p[:, 1], color=colour, lw=1.5, label=f"order {order} rollout")
+        ax.plot(held[0, 0], held[0, 1], "ko", ms=4)
+        ax.set_title(shape, fontsize=10)
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.tick_params(labelsize=7)
+    axes[0][0].legend(fontsize=7, loc="best")
+    fig.suptitle(f"LASA (development shapes): {model} rollouts from a held-out demo's start, mm", fontsize=10)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+    plt.close(fig)
+    return path
 
 
 def _f(v, fmt="{:.2f}"):
@@ -205,8 +242,11 @@ def main(argv=None) -> int:
             results["builtin"] = builtin_rows(models, args.folds, args.data, out, clean=not args.no_clean)
             text.append("## Built-in gestures\n\n" + builtin_table(results["builtin"]))
         if not args.skip_lasa:
-            results["lasa"], results["lasa_per_shape"] = lasa_rows(models, args.lasa_folds)
+            paths = {}
+            results["lasa"], results["lasa_per_shape"] = lasa_rows(models, args.lasa_folds, paths)
             text.append("## LASA development shapes\n\n" + lasa_table(results["lasa"], args.lasa_folds))
+            if paths:
+                text.append(f"Figure: {draw_lasa(paths, models[0], out / 'lasa_second_order.png')}")
     except SmashgError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
