@@ -10,7 +10,9 @@ keypoints the pose models recover from the training clips' rendered videos (the 
 own domain; ``OUT/train``). Each held-out clip is rendered (IK fit, mesh with a forearm, the
 clip's camera) to ``OUT/videos``, extracted with the ONNX MediaPipe models (``OUT/extracted``)
 and streamed through the live recogniser (every frame, no pacing). Prints a table per model
-set (one line per clip, then the summary, markdown) and writes them to ``OUT/table.md``.
+set (one line per clip, then the summary, markdown) and writes them to ``OUT/table.md``;
+``OUT/strip.png`` shows the first held-out clip of each gesture (first, middle, last frame)
+with the landmarks the pose models found.
 """
 from __future__ import annotations
 
@@ -23,7 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import torch  # noqa: E402
 
 from smashg_torch.analysis.roundtrip import (BACKGROUNDS, holdout_clips, recovered_clips, render_and_extract,  # noqa: E402
-                                             run_roundtrip, table)
+                                             run_roundtrip, strip_figure, table)
 from smashg_torch.cli import ArgumentParser, user_errors  # noqa: E402
 from smashg_torch.data.builtin import open_dataset  # noqa: E402
 from smashg_torch.dynamics.fitting import fit_models  # noqa: E402
@@ -63,6 +65,8 @@ def main(argv=None):
             p.error(f"--train-on: unknown {how!r} (keypoints, video)")
     t0 = time.perf_counter()
     rendered = render_and_extract(clips, out, **kw)
+    firsts = list({c.label: (c.label, c.name) for c in reversed(clips)}.values())[::-1]
+    print(f"wrote {strip_figure(rendered[2], rendered[1], firsts, out / 'strip.png')}")
     texts = []
     for how, models in sets.items():
         rows = run_roundtrip(clips, models, out, rendered=rendered, **kw)

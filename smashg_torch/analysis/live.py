@@ -24,6 +24,11 @@ The recogniser (:class:`LiveRecogniser`):
   frames after the onset. After a decision, ``rest_frames`` still frames re-arm it for the
   next gesture.
 
+The defaults were chosen by a small sweep (hold 2/4/6, min_frames 3/8, confidence 0.9/0.97)
+over the built-in training clips' rendered videos, leave-one-clip-out per gesture (the held-out
+clips of ``experiments/video_roundtrip.py`` not used): 92% of first decisions right, at 0.63 of
+the clip on average.
+
 Frames come at the source's rate; the models were trained at the data's rate (``model_fps``):
 only every ``round(source_fps / model_fps)``-th frame is used.
 """
@@ -45,9 +50,9 @@ from .evaluation import standardised_states
 @dataclass
 class LiveSettings:
     window: int = 12  # model frames in the sliding window
-    min_frames: int = 3  # frames after the onset before a decision may come
+    min_frames: int = 8  # frames after the onset before a decision may come
     confidence: float = 0.9  # least confidence for a decision
-    hold: int = 4  # frames in a row with the same confident best
+    hold: int = 2  # frames in a row with the same confident best
     onset_mm: float = 10.0  # distance from the resting pose (mm) that starts a gesture
     rest: int = 3  # resting frames kept as the reference pose (and scored before the onset)
     rest_frames: int = 6  # still frames after a decision before the next gesture

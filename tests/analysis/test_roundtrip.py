@@ -2,7 +2,8 @@
 import numpy as np
 import pytest
 
-from smashg_torch.analysis.roundtrip import aligned_error_mm, background_image, forearm_mesh, run_roundtrip, summary, table
+from smashg_torch.analysis.roundtrip import (aligned_error_mm, background_image, forearm_mesh, render_and_extract, run_roundtrip,
+                                             strip_figure, summary, table)
 from smashg_torch.errors import SmashgError
 
 
@@ -44,7 +45,8 @@ def test_a_rendered_clip_is_found_measured_and_recognised(tmp_path):
     train = [i for i, c in enumerate(ds.clips) if not c.name.endswith("2")]
     models = fit_models(ds, ds.labels, "krr", spec=FeatureSpec(), train_idx=train)
     clip = next(c for c in ds.clips if c.name == "paper_002")
-    rows = run_roundtrip([clip], models, tmp_path / "rt", background="dark", size=(480, 360))
+    rendered = render_and_extract([clip], tmp_path / "rt", background="dark", size=(480, 360))
+    rows = run_roundtrip([clip], models, tmp_path / "rt", rendered=rendered)
     (row,) = rows
     assert (tmp_path / "rt" / "videos" / "paper" / "paper_002.mp4").is_file()
     assert row.found / row.frames >= 0.8  # MediaPipe finds the rendered hand (with its forearm)
@@ -56,3 +58,10 @@ def test_a_rendered_clip_is_found_measured_and_recognised(tmp_path):
     s = summary(rows)
     assert s["clips"] == 1 and 0.8 <= s["hand_found"] <= 1.0
     assert "hand found" in table(rows)
+    # the strip of frames with the found landmarks drawn over them
+    import cv2
+
+    _, extracted, videos = rendered
+    png = strip_figure(videos, extracted, [("paper", "paper_002")], tmp_path / "strip.png", width=160)
+    img = cv2.imread(str(png))
+    assert img.shape[1] == 3 * 160 and img.shape[0] > 50

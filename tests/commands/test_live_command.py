@@ -53,13 +53,44 @@ def test_help_explains_dropping_and_the_decision(capsys):
 def test_a_run_on_a_video_without_a_hand_prints_every_frame_and_the_summary(tmp_path, capsys, small_krr):
     from support.videos import write_video
 
-    for g in ("ok", "paper"):  # two gestures' checkpoints (the same model twice is enough here)
-        from smashg_torch.dynamics import load_model
-
-        load_model(small_krr / "ckpt" / "ok" / "krr").save(tmp_path / "ck" / g / "krr")
     video = write_video(tmp_path / "v.avi", [np.full((64, 64, 3), 120, np.uint8)] * 6, fps=15.0, fourcc="MJPG")
-    code, out, err = run_main(main, ["--source", video, "--models", tmp_path / "ck", "--threads", "1"], capsys)
+    code, out, err = run_main(main, ["--source", video, "--models", _two_models(small_krr, tmp_path / "ck"), "--threads", "1"], capsys)
     assert code in (0, None), err
     frames = [line for line in out.splitlines() if line.startswith("frame ")]
     assert len(frames) == 6 and all("latency" in f and "no hand" in f for f in frames)
     assert "decision: none" in out and "6 frames processed, 6 read, 0 dropped" in out
+
+
+def _two_models(small_krr, folder):
+    from smashg_torch.dynamics import load_model
+
+    for g in ("ok", "paper"):  # two gestures' checkpoints (the same model twice is enough here)
+        load_model(small_krr / "ckpt" / "ok" / "krr").save(folder / g / "krr")
+    return folder
+
+
+@pytest.mark.filterwarnings("ignore")
+def test_a_run_through_the_pose_server_finds_the_hand(tmp_path, capsys, small_krr):
+    import cv2
+
+    from conftest import FIXTURES
+    from smashg_torch.pose.server import ServerThread
+    from support.videos import moving_photo_frames, write_video
+
+    video = write_video(tmp_path / "v.mp4", moving_photo_frames(cv2.imread(str(FIXTURES / "handSrc.jpg")), 8), fps=15.0)
+    models = _two_models(small_krr, tmp_path / "ck")
+    with ServerThread(workers=1, threads=1, read_timeout=1.5) as srv:
+        code, out, err = run_main(main, ["--source", video, "--models", models, "--backend", "remote", "--server", srv.server], capsys)
+    assert code in (0, None), err
+    frames = [line for line in out.splitlines() if line.startswith("frame ")]
+    assert len(frames) == 8
+    assert sum("no hand" not in f for f in frames) >= 6  # the server's estimator finds the photo's hand
+    assert "8 frames processed, 8 read, 0 dropped" in out
+
+
+def test_remote_without_a_server_is_one_error_line(tmp_path, capsys, small_krr):
+    from support.videos import write_video
+
+    video = write_video(tmp_path / "v.avi", [np.zeros((32, 32, 3), np.uint8)] * 3, fourcc="MJPG")
+    line = _one_error(*run_main(main, ["--source", video, "--models", _two_models(small_krr, tmp_path / "ck"), "--backend", "remote"], capsys))
+    assert "--server" in line
