@@ -53,7 +53,7 @@ def parse_args(argv=None):
     p.add_argument("--out", default="runs/second_order", help="output folder (default: runs/second_order)")
     p.add_argument("--skip-lasa", action="store_true", help="only the built-in comparison")
     p.add_argument("--skip-builtin", action="store_true", help="only the LASA comparison")
-    p.add_argument("--no-clean", action="store_true", help="skip the built-in clips' noise-free keypoints")
+    p.add_argument("--no-clean", action="store_true", help="skip the built-in clips' filtered and noise-free keypoints")
     return p.parse_args(argv)
 
 
@@ -70,15 +70,24 @@ def jitter(clips) -> float:
     return float(np.sqrt(sq.mean()))
 
 
-def noise_free(data: str, out: Path) -> Path:
-    """The built-in clips with the generator's noise-free keypoints (no drops) as a dataset under ``out``."""
+def variant(data: str, out: Path, kind: str) -> Path:
+    """The built-in clips as a dataset under ``out``: ``noise-free`` -- the generator's noise-free
+    keypoints (no drops); ``one-euro`` -- the measured keypoints through the one-euro filter that
+    ``extract --filter one-euro`` applies (its defaults, restarting at every gap)."""
     from smashg_torch.data import Clip, Dataset, load_dataset, save_dataset
+    from smashg_torch.pose.filters import filter_segments
 
     real = load_dataset(data)
-    clips = [Clip(c.name, c.label, np.ones(len(c), bool), keypoints=c.extra["keypoints_clean"], fps=c.fps,
-                  handedness=c.handedness, extra={"keypoints_clean": c.extra["keypoints_clean"]}) for c in real.clips]
-    return save_dataset(Dataset(clips, list(real.labels), description="built-in gestures, noise-free keypoints"),
-                        out / "builtin_noise_free", overwrite=True)
+    clips = []
+    for c in real.clips:
+        if kind == "noise-free":
+            kp, mask = c.extra["keypoints_clean"], np.ones(len(c), bool)
+        else:
+            kp, mask = filter_segments(c.keypoints, c.mask, np.arange(len(c)) / c.fps), c.mask
+        clips.append(Clip(c.name, c.label, mask, keypoints=kp, fps=c.fps, handedness=c.handedness,
+                          extra={"keypoints_clean": c.extra["keypoints_clean"]}))
+    return save_dataset(Dataset(clips, list(real.labels), description=f"built-in gestures, {kind} keypoints"),
+                        out / f"builtin_{kind}", overwrite=True)
 
 
 def builtin_rows(models: list[str], folds: int, data: str, out: Path, clean: bool = True) -> list[dict]:
@@ -88,11 +97,11 @@ def builtin_rows(models: list[str], folds: int, data: str, out: Path, clean: boo
     from smashg_torch.data.builtin import open_dataset
 
     open_dataset(data, True, 9, 0)  # made if absent, as evaluate would
-    sets = [("measured", data)] + ([("noise-free", str(noise_free(data, out)))] if clean else [])
+    sets = [("measured", data)] + ([(k, str(variant(data, out, k))) for k in ("one-euro", "noise-free")] if clean else [])
     rows = []
     for (kind, path), name, order in ((d, m, o) for d in sets for m in models for o in (1, 2)):
         t0 = time.perf_counter()
-        folder = out / f"builtin_{'clean_' if kind != 'measured' else ''}{name}_o{order}"
+        folder = out / f"builtin_{kind}_{name}_o{order}"
         cfg = compose("evaluate", [f"model={name}", f"folds={folds}", f"state.order={order}", f"data.path={path}",
                                    "data.generate=false", f"out={folder}", "validity=false", "progress=false",
                                    "trainer.progress=false"])
@@ -207,8 +216,9 @@ def builtin_table(rows: list[dict]) -> str:
         lines.append(f"| {r['data']} | {r['model']} | {r['order']} | {_f(r['dtw'])} | {_f(r['rollout'])} | {_f(r['final'])} | {_f(r['k_step'])} | "
                      f"{_f(r['recognition'], '{:.0%}')} | {_f(r['jitter'])} | {r['diverged']} |")
     if rows:
-        lines.append(f"\nReal held-out clips' jitter: {_f(rows[0]['jitter_real'])} mm/frame^2 measured, "
-                     f"{_f(rows[0]['jitter_clean'])} noise-free; {rows[0]['folds']} folds.")
+        real = {r["data"]: r["jitter_real"] for r in rows}
+        lines.append("\nReal held-out clips' jitter (mm/frame^2): " + ", ".join(f"{k} {_f(v)}" for k, v in real.items())
+                     + f"; {rows[0]['folds']} folds.")
     return "\n".join(lines)
 
 

@@ -4,6 +4,7 @@
     python -m smashg_torch.train gesture=all model.params.gamma=0.02     (one model per label)
     python -m smashg_torch.train gesture=all pooled=true model=rff        (and one on every clip)
     python -m smashg_torch.train data.path=my_dataset data.generate=false
+    python -m smashg_torch.train gesture=ok state.order=2                 (positions and velocities)
     python -m smashg_torch.train --help     (Hydra's help: every option and its default)
 
 Writes ``<checkpoint_dir>/<gesture>/<model>/`` (model.npz, model.json, config.yaml) and

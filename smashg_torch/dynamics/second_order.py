@@ -9,7 +9,8 @@ where frames ``t`` and ``t+1`` are both valid, so the last frame of a clip and t
 a gap are NaN rows (invalid) in the second-order state. The position half is ``x`` itself, so
 ``positions(with_velocity(x))`` is ``x`` exactly on those frames, and ``x[t0] + cumsum(v)``
 rebuilds the clip over any run of valid frames (see :func:`rebuild_positions`). Euler angles
-are differenced as they are (no wrap to +-pi: the built-in gestures never cross it).
+are differenced as they are, with no wrap to +-pi: the built-in data never crosses it (|yaw| up
+to 169 deg, the largest change in one frame 57 deg); for data that may, use ``features.rotation=6d``.
 
 The field is ``dy/dt = (dx/dt, dv/dt) = (v, a(x, v))``: only the acceleration ``a`` is learnt
 (from the velocity half of a registered model's output, fitted on the pairs ``y[t] -> y[t+1]``),
