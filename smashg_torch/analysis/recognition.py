@@ -49,7 +49,12 @@ def log_likelihood_score(model: GestureModel, clip: Clip) -> float:
     z = standardised_states(model, clip)
     ok = np.isfinite(z).all(axis=1)
     pair = ok[:-1] & ok[1:]
-    ll = np.asarray(model.dynamics.log_likelihood(z[:-1][pair], z[1:][pair]), dtype=np.float64)
+    X, Y = z[:-1][pair], z[1:][pair]
+    if getattr(model, "order", 1) == 2 and getattr(model, "velocity_target", "rate") == "next":
+        from ..dynamics.second_order import next_velocity_pairs
+
+        Y = next_velocity_pairs(X, Y)  # the targets the model was fitted on (dynamics.second_order)
+    ll = np.asarray(model.dynamics.log_likelihood(X, Y), dtype=np.float64)
     return float(ll.mean())
 
 

@@ -194,3 +194,21 @@ def test_a_starts_file_starts_a_second_order_model_at_rest(rng, tmp_path):
         np.savez(tmp_path / "bad.npz", states=np.zeros((1, 6)))
         run_rollouts(RolloutSettings("a", n=1, no_plot=True, checkpoints=str(tmp_path / "ckpt"), data=str(tmp_path / "data"),
                                      starts=str(tmp_path / "bad.npz"), out=str(tmp_path / "r2")), "test")
+
+
+def test_likelihood_recognition_scores_the_targets_the_model_was_fitted_on(rng):
+    from smashg_torch.analysis.evaluation import standardised_states
+    from smashg_torch.analysis.recognition import log_likelihood_score
+    from smashg_torch.dynamics.second_order import next_velocity_pairs
+
+    ds = _state_dataset(rng, T=15, D=2)
+    model = fit_models(ds, ["a"], "gp", {"method": "exact", "epochs": 5}, spec=None, order=2)["a"]
+    assert model.velocity_target == "next"
+    clip = ds.clips[0]
+    z = standardised_states(model, clip)
+    ok = np.isfinite(z).all(axis=1)
+    pair = ok[:-1] & ok[1:]
+    X, Y = z[:-1][pair], z[1:][pair]
+    fitted = model.dynamics.log_likelihood(X, next_velocity_pairs(X, Y)).mean()
+    assert log_likelihood_score(model, clip) == pytest.approx(fitted)
+    assert fitted > model.dynamics.log_likelihood(X, Y).mean()  # the raw pairs are not what it predicts
