@@ -16,6 +16,10 @@ recognition accuracy (best-explaining model), the rollouts' jitter and the real 
 (RMS second difference of the wrist-centred keypoints, mm per frame^2; the generator's noise-free
 keypoints give the clean clips' jitter). The one-step error is left out: a second-order state
 already holds the next frame, so the two orders' one-step errors do not measure the same thing.
+The same rows for two variants of the built-in clips (``--no-clean`` skips them): ``one-euro``,
+the measured keypoints through the one-euro filter of ``extract --filter one-euro`` (its
+defaults), and ``noise-free``, the generator's keypoints before its estimator-like noise; each
+variant is both the training data and the truth its rollouts are scored against.
 
 (b) LASA development shapes (never the held-out ones): per shape and order, demos split into
 ``--lasa-folds`` folds (demo j -> fold j mod folds), a model fitted on the other folds' demos
