@@ -24,13 +24,18 @@ The recogniser (:class:`LiveRecogniser`):
   frames after the onset. After a decision, ``rest_frames`` still frames re-arm it for the
   next gesture.
 
-The defaults were chosen by a small sweep (hold 2/4/6, min_frames 3/8, confidence 0.9/0.97)
-over the built-in training clips' rendered videos, leave-one-clip-out per gesture (the held-out
-clips of ``experiments/video_roundtrip.py`` not used): 92% of first decisions right, at 0.63 of
-the clip on average.
+The defaults were chosen by a small sweep (hold 2/4/6, min_frames 3/8, confidence 0.9/0.97,
+onset_mm 10/15/20/30) over the keypoints recovered from the built-in training clips' rendered
+videos, leave-one-clip-out per gesture (the held-out clips of ``experiments/video_roundtrip.py``
+not used): 86-92% of first decisions right, at about 0.62 of the clip; with onset_mm 15 the
+onset comes a median 1 frame before the generator's true start of the motion (20: on it, but
+too late for the noisier built-in keypoints).
 
 Frames come at the source's rate; the models were trained at the data's rate (``model_fps``):
-only every ``round(source_fps / model_fps)``-th frame is used.
+a frame is used when at least ``round(source_fps / model_fps)`` source frames have passed since
+the last one used. When frames are dropped the recogniser sees longer steps than the models
+were trained on (the models have no notion of time): real-time use needs an estimator that
+keeps up with the models' rate (the shipped one takes about 10 ms a frame on one CPU thread).
 """
 from __future__ import annotations
 
@@ -53,7 +58,7 @@ class LiveSettings:
     min_frames: int = 8  # frames after the onset before a decision may come
     confidence: float = 0.9  # least confidence for a decision
     hold: int = 2  # frames in a row with the same confident best
-    onset_mm: float = 10.0  # distance from the resting pose (mm) that starts a gesture
+    onset_mm: float = 15.0  # distance from the resting pose (mm) that starts a gesture
     rest: int = 3  # resting frames kept as the reference pose (and scored before the onset)
     rest_frames: int = 6  # still frames after a decision before the next gesture
     model_fps: float = 15.0
@@ -261,10 +266,12 @@ def run_live(source, estimator, models: dict[str, GestureModel], settings: LiveS
         estimator.reset()
     updates, latency, est_ms, vote = [], [], [], [0.0, 0.0]
     reader = read_stream(src, realtime=realtime, maxsize=buffer)
+    next_index = 0
     try:
         for frame in reader:
-            if frame.index % every:
+            if frame.index < next_index:  # faster than the models' rate: skip (dropped frames may have done it)
                 continue
+            next_index = frame.index + every
             t0 = time.monotonic()
             result = estimator.estimate(frame.image)
             t1 = time.monotonic()

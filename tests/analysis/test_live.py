@@ -8,7 +8,7 @@ from smashg_torch.errors import SmashgError
 
 @pytest.fixture(scope="module")
 def builtin_models():
-    """krr per gesture on the built-in generator's clips 0 and 1 (clip 2 of each held out)."""
+    """krr per gesture on the built-in generator's clips 0-3 (clip 4 of each held out)."""
     import torch
 
     from smashg_torch.data.synthetic import generate_dataset
@@ -16,21 +16,21 @@ def builtin_models():
     from smashg_torch.features import FeatureSpec
 
     torch.set_num_threads(1)
-    ds = generate_dataset(n_clips=3, seed=1)
-    train = [i for i, c in enumerate(ds.clips) if not c.name.endswith("2")]
+    ds = generate_dataset(n_clips=5, seed=1)
+    train = [i for i, c in enumerate(ds.clips) if not c.name.endswith("4")]
     return ds, fit_models(ds, ds.labels, "krr", spec=FeatureSpec(), train_idx=train)
 
 
 @pytest.mark.parametrize("kind", ["clean", "noisy"])
 def test_the_decision_on_a_known_clip_comes_before_the_clip_ends(builtin_models, kind):
     ds, models = builtin_models
-    clip = next(c for c in ds.clips if c.name == "paper_002")  # held out
+    clip = next(c for c in ds.clips if c.name == "call_me_004")  # held out
     kp = clip.extra["keypoints_clean"] if kind == "clean" else clip.keypoints
     rec = LiveRecogniser(models)
     updates = [rec.update(t, kp[t] if (kind == "clean" or clip.mask[t]) else None) for t in range(len(clip))]
     assert rec.decisions, "no decision"
     gesture, onset, frame = rec.decisions[0]
-    assert gesture == "paper"
+    assert gesture == "call_me"
     assert onset < frame < len(clip) - 1  # decided while the clip still runs
     decided = [u for u in updates if u.new_decision]
     assert len(decided) == 1 and decided[0].frame == frame and decided[0].confidence >= rec.settings.confidence
@@ -109,17 +109,17 @@ def _video(tmp_path, n, fps=15.0):
 
 def test_run_live_over_a_video_file_decides_and_reports_latency(builtin_models, tmp_path):
     ds, models = builtin_models
-    clip = next(c for c in ds.clips if c.name == "paper_002")
+    clip = next(c for c in ds.clips if c.name == "call_me_004")
     video = _video(tmp_path, len(clip))
     report = run_live(video, _ReplayEstimator(clip.extra["keypoints_clean"]), models, realtime=False)
     assert report.processed == len(clip) and report.frames_dropped == 0
-    assert report.decisions and report.decisions[0][0] == "paper"
+    assert report.decisions and report.decisions[0][0] == "call_me"
     assert len(report.latency_ms) == len(clip) and min(report.latency_ms) >= 0
 
 
 def test_run_live_in_real_time_drops_frames_when_the_estimator_is_slow(builtin_models, tmp_path):
     ds, models = builtin_models
-    clip = next(c for c in ds.clips if c.name == "paper_002")
+    clip = next(c for c in ds.clips if c.name == "call_me_004")
     video = _video(tmp_path, 30, fps=150.0)  # 150 fps source, estimator 20 ms a frame
     settings = LiveSettings(model_fps=150.0)
     report = run_live(video, _ReplayEstimator(clip.extra["keypoints_clean"], delay=0.02), models, settings, realtime=True, buffer=2)
