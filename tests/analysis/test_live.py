@@ -125,3 +125,17 @@ def test_run_live_in_real_time_drops_frames_when_the_estimator_is_slow(builtin_m
     report = run_live(video, _ReplayEstimator(clip.extra["keypoints_clean"], delay=0.02), models, settings, realtime=True, buffer=2)
     assert report.frames_dropped > 0 and report.max_buffered <= 2
     assert report.processed + report.frames_dropped == report.frames_read == 30
+
+
+def test_after_a_decision_a_still_hand_re_arms_the_recogniser(builtin_models):
+    ds, models = builtin_models
+    kp = next(c for c in ds.clips if c.name == "call_me_004").extra["keypoints_clean"]
+    rest = LiveSettings().rest_frames
+    frames = list(kp) + [kp[-1]] * (rest + 2) + list(kp)  # the gesture, a pause, the gesture again
+    rec = LiveRecogniser(models)
+    for t, k in enumerate(frames):
+        rec.update(t, k)
+    assert len(rec.decisions) == 2
+    (first, onset1, at1), (_, onset2, at2) = rec.decisions
+    assert first == "call_me" and at1 < len(kp)
+    assert onset2 >= len(kp) and at2 > onset2  # the second gesture is found after the pause, from its own onset
