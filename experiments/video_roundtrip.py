@@ -42,6 +42,7 @@ def main(argv=None):
     p.add_argument("--train-on", default="keypoints,video", help="keypoints, video or both (comma-separated)")
     p.add_argument("--background", default="dark", choices=BACKGROUNDS)
     p.add_argument("--size", default="640x480", help="video size WxH")
+    p.add_argument("--no-forearm", action="store_true", help="render the hand alone (no forearm), to see what the palm detector makes of it")
     p.add_argument("--out", default="runs/video_roundtrip")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
@@ -52,19 +53,20 @@ def main(argv=None):
     clips = [ds.clips[i] for i in held if ds.clips[i].label in wanted]
     size = tuple(int(v) for v in args.size.lower().split("x"))
     kw = dict(background=args.background, size=size, log=print)
+    render_kw = dict(kw, forearm=not args.no_forearm)
     sets = {}
     for how in args.train_on.split(","):
         if how == "keypoints":
             sets[how] = fit_models(ds, ds.labels, "krr", spec=FeatureSpec(), train_idx=train)
         elif how == "video":
             t0 = time.perf_counter()
-            rec = recovered_clips([ds.clips[i] for i in train], out / "train", **kw)
+            rec = recovered_clips([ds.clips[i] for i in train], out / "train", **render_kw)
             print(f"training clips rendered and extracted in {time.perf_counter() - t0:.0f} s")
             sets[how] = fit_models(rec, rec.labels, "krr", spec=FeatureSpec())
         else:
             p.error(f"--train-on: unknown {how!r} (keypoints, video)")
     t0 = time.perf_counter()
-    rendered = render_and_extract(clips, out, **kw)
+    rendered = render_and_extract(clips, out, **render_kw)
     firsts = list({c.label: (c.label, c.name) for c in reversed(clips)}.values())[::-1]
     print(f"wrote {strip_figure(rendered[2], rendered[1], firsts, out / 'strip.png')}")
     texts = []
@@ -73,6 +75,7 @@ def main(argv=None):
         texts.append(f"### krr trained on {'the built-in keypoints' if how == 'keypoints' else 'keypoints recovered from rendered training videos'}\n\n"
                      + table(rows))
     text = (f"{len(clips)} held-out clips ({args.per_gesture} per gesture), background {args.background}, "
+            f"{'no forearm, ' if args.no_forearm else ''}"
             f"{size[0]}x{size[1]}, {time.perf_counter() - t0:.0f} s\n\n" + "\n\n".join(texts))
     print("\n" + text)
     atomic_write(out / "table.md", lambda tmp: Path(tmp).write_text(text + "\n"))

@@ -90,7 +90,7 @@ def _composite(frame: np.ndarray, background: np.ndarray | None) -> np.ndarray:
 
 
 def render_clip(clip: Clip, path, *, renderer, hand, background: str = "dark", fill: float = 0.5,
-                seed: int = 0) -> np.ndarray:
+                seed: int = 0, forearm: bool = True) -> np.ndarray:
     """Render ``clip`` (a hand clip, camera frame) to the mp4 ``path``; returns the truth, the
     fitted mesh's keypoints (T, 21, 3) metres (NaN where the fit left a frame out)."""
     from ..rendering.pipeline import fit_clip, poses_mesh
@@ -101,7 +101,7 @@ def render_clip(clip: Clip, path, *, renderer, hand, background: str = "dark", f
     truth = np.array(truth, dtype=np.float64)
     fitted = np.asarray(poses["mask"], dtype=bool)
     truth[~fitted] = np.nan
-    arm = [forearm_mesh(k) for k in truth[fitted]] if fitted.any() else []
+    arm = [forearm_mesh(k) for k in truth[fitted]] if (forearm and fitted.any()) else []
     renderer.set_view(vertices[fitted], fill=fill)
     bg = background_image(background, renderer.size, seed)
     arm_faces = arm[0][1] + vertices.shape[1] if arm else None
@@ -110,7 +110,7 @@ def render_clip(clip: Clip, path, *, renderer, hand, background: str = "dark", f
         k = 0
         for t in range(len(vertices)):
             if fitted[t]:
-                frame = renderer.render(np.concatenate([vertices[t], arm[k][0]]), all_faces)
+                frame = renderer.render(np.concatenate([vertices[t], arm[k][0]]) if arm else vertices[t], all_faces)
                 k += 1
             else:
                 frame = renderer.render(None)
@@ -156,7 +156,7 @@ class RoundtripRow:
 
 
 def render_and_extract(clips: list[Clip], out, *, background: str = "dark", size=(640, 480), fill: float = 0.5,
-                       threads: int | None = 1, progress: bool = False, log=None) -> tuple[dict, dict, Path]:
+                       threads: int | None = 1, progress: bool = False, log=None, forearm: bool = True) -> tuple[dict, dict, Path]:
     """Render ``clips`` as videos ``out/videos/<label>/<name>.mp4`` and extract them with the
     shipped pose models into ``out/extracted``: (truth keypoints by (label, name), recovered
     clips by (label, name) -- missing where no hand was found --, the videos folder)."""
@@ -171,7 +171,7 @@ def render_and_extract(clips: list[Clip], out, *, background: str = "dark", size
         for i, clip in enumerate(clips):
             path = videos / clip.label / f"{clip.name}.mp4"
             truths[(clip.label, clip.name)] = render_clip(clip, path, renderer=renderer, hand="builtin", background=background,
-                                                          fill=fill, seed=i)
+                                                          fill=fill, seed=i, forearm=forearm)
             if log:
                 log(f"rendered {path}")
     options = ExtractOptions(long_gaps="mask", max_gap=3, min_frames=2)
@@ -224,7 +224,10 @@ def run_roundtrip(clips: list[Clip], models: dict[str, GestureModel], out, *, ba
             if both.any():
                 err, scale = aligned_error_mm(got.keypoints[both], truth[idx[both]])
                 row.error_mm, row.scale = float(np.median(err)), float(np.median(scale))
-            row.batch = recognise(models, got)[0]
+            if (got.mask[:-1] & got.mask[1:]).any():  # a recovered clip needs one pair of frames to be scored
+                row.batch = recognise(models, got)[0]
+            else:
+                row.notes.append("no two consecutive frames with a hand")
         t0 = time.perf_counter()
         report = run_live(videos / row.label / f"{row.name}.mp4", estimator, models, settings, realtime=False)
         if report.decisions:
