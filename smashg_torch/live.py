@@ -10,7 +10,10 @@ behind a camera (or a file played with --realtime) the oldest frames are dropped
 never queued without bound. Without --realtime a file gives every frame. Each processed frame
 prints its latency (capture to recognised; the pose backend's share in brackets) and the
 recogniser's state: resting, the onset of a motion, the best gesture over the sliding window
-with its confidence, and DECIDED when it is sure. (How the recogniser decides:
+with its confidence, and DECIDED when it is sure. Train the models on keypoints from the same
+pose estimator (extract videos, then train): on rendered videos, models trained on the built-in
+synthetic keypoints recognise none of 18 held-out clips, models trained on the estimator's own
+keypoints 17 (experiments/video_roundtrip.py). (How the recogniser decides:
 :mod:`smashg_torch.analysis.live`.) The models are the per-gesture checkpoints that
 ``python -m smashg_torch.train`` writes (``<models>/<gesture>/<model>/``).
 """
