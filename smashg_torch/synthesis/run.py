@@ -271,7 +271,8 @@ def roll_gesture(setup: Setup, s: RolloutSettings, command: str, given: list[Cli
     plot = None
     if not s.no_plot:
         plot = ((syn.z, times, setup.frames_by_label(), train_z, setup.feature_names()),
-                {"title": f"{n} '{setup.gesture}' rollouts of {s.model}: {s.solver}, delta = {s.delta:g}, {s.steps} steps",
+                {"title": f"{n} '{setup.gesture}' {'posterior samples' if syn.sample == 'posterior' else 'rollouts'} of "
+                          f"{s.model}: {s.solver}, delta = {s.delta:g}, {s.steps} steps",
                  "bound": bound})
     return ds, config, plot
 
