@@ -11,9 +11,10 @@ never queued without bound. Without --realtime a file gives every frame. Each pr
 prints its latency (capture to recognised; the pose backend's share in brackets) and the
 recogniser's state: resting, the onset of a motion, the best gesture over the sliding window
 with its confidence, and DECIDED when it is sure. Train the models on keypoints from the same
-pose estimator (extract videos, then train): on rendered videos, models trained on the built-in
-synthetic keypoints recognise none of 18 held-out clips, models trained on the estimator's own
-keypoints 17 (experiments/video_roundtrip.py). (How the recogniser decides:
+pose estimator (extract videos, then train), or map the estimator's keypoints onto the models'
+skeleton with --adapter: on rendered videos, models trained on the built-in synthetic keypoints
+recognise none of 18 held-out clips, with the adapter 13, models trained on the estimator's
+own keypoints 17 (experiments/video_roundtrip.py). (How the recogniser decides:
 :mod:`smashg_torch.analysis.live`.) The models are the per-gesture checkpoints that
 ``python -m smashg_torch.train`` writes (``<models>/<gesture>/<model>/``).
 """
@@ -23,6 +24,7 @@ import argparse
 
 from .analysis.live import LiveSettings, load_gesture_models, run_live, update_line
 from .cli import ArgumentParser, user_errors
+from .pose.adapter import load_adapter
 from .pose.extract import make_backend
 
 BACKENDS = {"onnx": "mediapipe", "onnx-lite": "mediapipe-lite", "mediapipe": "mediapipe", "mediapipe-lite": "mediapipe-lite",
@@ -50,6 +52,7 @@ def parse_args(argv=None):
     p.add_argument("--confidence", type=float, default=d.confidence, help="confidence for a decision (default: %(default)s)")
     p.add_argument("--hold", type=int, default=d.hold, help="frames in a row the decision must hold (default: %(default)s)")
     p.add_argument("--onset-mm", type=float, default=d.onset_mm, help="distance from rest that starts a gesture, mm (default: %(default)s)")
+    p.add_argument("--adapter", default=None, help="a skeleton adapter .npz (experiments/video_roundtrip.py writes one)")
     p.add_argument("--max-frames", type=int, default=None, help="stop after this many processed frames")
     p.add_argument("--quiet", action="store_true", help="print the decisions and the summary only")
     return p.parse_args(argv)
@@ -61,6 +64,7 @@ def run(args):
 
     open_source(args.source, fps=args.fps).release()  # a bad --source fails before models load
     models = load_gesture_models(args.models, args.model)
+    adapter = load_adapter(args.adapter) if args.adapter else None
     settings = LiveSettings(window=args.window, confidence=args.confidence, hold=args.hold, onset_mm=args.onset_mm,
                             model_fps=next(iter(models.values())).info.get("fps", 15.0) or 15.0).check()
     estimator = make_backend(BACKENDS[args.backend], tracking=True, device=args.device, threads=args.threads,
@@ -72,7 +76,7 @@ def run(args):
 
     try:
         report = run_live(args.source, estimator, models, settings, realtime=args.realtime, buffer=args.buffer,
-                          mirrored_input=args.mirrored_input, fps=args.fps, max_frames=args.max_frames, log=log)
+                          mirrored_input=args.mirrored_input, fps=args.fps, max_frames=args.max_frames, log=log, adapter=adapter)
     finally:
         if hasattr(estimator, "close"):
             estimator.close()

@@ -254,9 +254,11 @@ def hand_keypoints(result, mirrored_input: bool = False, mirror: bool = True, vo
 
 def run_live(source, estimator, models: dict[str, GestureModel], settings: LiveSettings | None = None, *,
              realtime: bool = False, buffer: int = 2, mirrored_input: bool = False, fps: float | None = None,
-             max_frames: int | None = None, log=None) -> LiveReport:
+             max_frames: int | None = None, log=None, adapter=None) -> LiveReport:
     """Stream ``source`` (a video file or a camera index) through ``estimator`` (a pose backend)
-    and a :class:`LiveRecogniser`; ``log(update, latency_ms, estimate_ms)`` is called per frame."""
+    and a :class:`LiveRecogniser`; ``log(update, latency_ms, estimate_ms)`` is called per frame.
+    ``adapter``: a :class:`~smashg_torch.pose.adapter.SkeletonAdapter` each frame's keypoints
+    go through before the recogniser (models trained on another skeleton's keypoints)."""
     from ..pose.stream import open_source, read_stream
 
     recogniser = LiveRecogniser(models, settings)
@@ -276,6 +278,8 @@ def run_live(source, estimator, models: dict[str, GestureModel], settings: LiveS
             result = estimator.estimate(frame.image)
             t1 = time.monotonic()
             kp = hand_keypoints(result, mirrored_input, vote=vote)
+            if kp is not None and adapter is not None:
+                kp = adapter.apply(kp)
             update = recogniser.update(frame.index, kp)
             done = time.monotonic()
             updates.append(update)

@@ -21,7 +21,7 @@ before the mean per-joint distance (mm) is taken; the scale it needed is reporte
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -89,18 +89,30 @@ def _composite(frame: np.ndarray, background: np.ndarray | None) -> np.ndarray:
     return out
 
 
-def render_clip(clip: Clip, path, *, renderer, hand, background: str = "dark", fill: float = 0.5,
-                seed: int = 0, forearm: bool = True) -> np.ndarray:
-    """Render ``clip`` (a hand clip, camera frame) to the mp4 ``path``; returns the truth, the
-    fitted mesh's keypoints (T, 21, 3) metres (NaN where the fit left a frame out)."""
+def _fit_mesh(clip: Clip, hand):
     from ..rendering.pipeline import fit_clip, poses_mesh
-    from ..rendering.video import VideoOutputs
 
     poses = fit_clip(clip.keypoints, clip.mask, hand, side=clip.handedness, progress=False, log=lambda *_: None)
     vertices, faces, truth = poses_mesh(poses, hand=None if isinstance(hand, str) else hand)
     truth = np.array(truth, dtype=np.float64)
     fitted = np.asarray(poses["mask"], dtype=bool)
     truth[~fitted] = np.nan
+    return vertices, faces, truth, fitted
+
+
+def clip_truth(clip: Clip, hand="builtin") -> np.ndarray:
+    """The keypoints (T, 21, 3) a rendered video of ``clip`` shows (the fitted mesh's, NaN where
+    the fit left a frame out), as :func:`render_clip` returns them, without rendering."""
+    return _fit_mesh(clip, hand)[2]
+
+
+def render_clip(clip: Clip, path, *, renderer, hand, background: str = "dark", fill: float = 0.5,
+                seed: int = 0, forearm: bool = True) -> np.ndarray:
+    """Render ``clip`` (a hand clip, camera frame) to the mp4 ``path``; returns the truth, the
+    fitted mesh's keypoints (T, 21, 3) metres (NaN where the fit left a frame out)."""
+    from ..rendering.video import VideoOutputs
+
+    vertices, faces, truth, fitted = _fit_mesh(clip, hand)
     arm = [forearm_mesh(k) for k in truth[fitted]] if (forearm and fitted.any()) else []
     renderer.set_view(vertices[fitted], fill=fill)
     bg = background_image(background, renderer.size, seed)
@@ -156,16 +168,41 @@ class RoundtripRow:
 
 
 def render_and_extract(clips: list[Clip], out, *, background: str = "dark", size=(640, 480), fill: float = 0.5,
-                       threads: int | None = 1, progress: bool = False, log=None, forearm: bool = True) -> tuple[dict, dict, Path]:
+                       threads: int | None = 1, progress: bool = False, log=None, forearm: bool = True,
+                       reuse: bool = False) -> tuple[dict, dict, Path]:
     """Render ``clips`` as videos ``out/videos/<label>/<name>.mp4`` and extract them with the
     shipped pose models into ``out/extracted``: (truth keypoints by (label, name), recovered
-    clips by (label, name) -- missing where no hand was found --, the videos folder)."""
+    clips by (label, name) -- missing where no hand was found --, the videos folder).
+
+    ``out/render.json`` records what was rendered (the clips, background, size, fill, forearm);
+    with ``reuse``, when it matches and ``out/extracted`` is there, the videos are neither
+    rendered nor extracted again (the truths are refitted, which takes a fraction of a second
+    per clip)."""
+    import json
+
+    from ..data.dataset import load_dataset
+    from ..fileio import write_json
     from ..pose.extract import ExtractOptions, extract
     from ..rendering.mesh import MeshRenderer
 
     out = Path(out)
     videos = out / "videos"
     background_image(background, size)  # a bad name fails before any work
+    record = {"clips": [[c.label, c.name, len(c)] for c in clips], "background": background, "size": list(size),
+              "fill": fill, "forearm": forearm}
+    marker = out / "render.json"
+    if reuse and marker.is_file() and (out / "extracted" / "dataset.json").is_file():
+        try:
+            same = json.loads(marker.read_text()) == record
+        except (OSError, ValueError):
+            same = False
+        if same:
+            truths = {(c.label, c.name): clip_truth(c) for c in clips}
+            ds = load_dataset(out / "extracted")
+            if log:
+                log(f"reused the videos and extraction in {out}")
+            return truths, {(c.label, c.name): c for c in ds.clips}, videos
+    marker.unlink(missing_ok=True)
     truths = {}
     with MeshRenderer(size) as renderer:
         for i, clip in enumerate(clips):
@@ -182,7 +219,26 @@ def render_and_extract(clips: list[Clip], out, *, background: str = "dark", size
         if log:
             log(f"warning: {exc}")
         return truths, {}, videos
+    write_json(marker, record)
     return truths, {(c.label, c.name): c for c in ds.clips}, videos
+
+
+def frame_pairs(rendered: tuple) -> tuple[np.ndarray, np.ndarray]:
+    """From what :func:`render_and_extract` returned: (recovered, truth) keypoints (N, 21, 3) of
+    every frame where the pose models found the hand (interpolated frames left out), the pairs
+    a :func:`~smashg_torch.pose.adapter.fit_adapter` learns from."""
+    truths, extracted, _ = rendered
+    pred, true = [], []
+    for key, got in sorted(extracted.items()):
+        idx = np.asarray(got.extra["frame_index"], dtype=int)
+        det = got.mask & ~np.asarray(got.extra["interpolated"], dtype=bool)
+        truth = truths[key][idx[det]]
+        ok = np.isfinite(truth).all(axis=(1, 2))
+        pred.append(got.keypoints[det][ok])
+        true.append(truth[ok])
+    if not pred or not sum(len(p) for p in pred):
+        raise SmashgError("no frame where the pose models found the hand")
+    return np.concatenate(pred), np.concatenate(true)
 
 
 def recovered_clips(clips: list[Clip], out, **kwargs) -> Dataset:
@@ -197,11 +253,13 @@ def recovered_clips(clips: list[Clip], out, **kwargs) -> Dataset:
 
 def run_roundtrip(clips: list[Clip], models: dict[str, GestureModel], out, *, background: str = "dark",
                   size=(640, 480), fill: float = 0.5, settings: LiveSettings | None = None, threads: int | None = 1,
-                  progress: bool = False, log=None, rendered: tuple | None = None) -> list[RoundtripRow]:
+                  progress: bool = False, log=None, rendered: tuple | None = None, adapter=None) -> list[RoundtripRow]:
     """Render ``clips`` as videos under ``out/videos/<label>/<name>.mp4``, extract them with the
     shipped pose models (``out/extracted``), and recognise them in batch and live with
     ``models``. ``rendered``: what :func:`render_and_extract` returned for these clips before
-    (to score another set of models without rendering again)."""
+    (to score another set of models without rendering again). ``adapter``: a
+    :class:`~smashg_torch.pose.adapter.SkeletonAdapter` the recovered keypoints go through
+    first, in batch and live (the keypoint error is then the adapted keypoints')."""
     from ..pose.extract import make_backend
 
     if rendered is None:
@@ -216,6 +274,8 @@ def run_roundtrip(clips: list[Clip], models: dict[str, GestureModel], out, *, ba
         truth_clip = Clip(row.name, row.label, ok_truth, keypoints=np.where(ok_truth[:, None, None], truth, np.nan), fps=clips[0].fps)
         row.batch_truth = recognise(models, truth_clip)[0]
         got = extracted.get((row.label, row.name))
+        if got is not None and adapter is not None:
+            got = replace(got, keypoints=adapter.apply(got.keypoints))
         if got is not None:
             idx = np.asarray(got.extra["frame_index"], dtype=int)
             detected = got.mask & ~np.asarray(got.extra["interpolated"], dtype=bool)
@@ -229,7 +289,7 @@ def run_roundtrip(clips: list[Clip], models: dict[str, GestureModel], out, *, ba
             else:
                 row.notes.append("no two consecutive frames with a hand")
         t0 = time.perf_counter()
-        report = run_live(videos / row.label / f"{row.name}.mp4", estimator, models, settings, realtime=False)
+        report = run_live(videos / row.label / f"{row.name}.mp4", estimator, models, settings, realtime=False, adapter=adapter)
         if report.decisions:
             row.live, row.live_onset, row.live_frame = report.decisions[0]
         row.live_latency_ms = float(np.median(report.latency_ms)) if report.latency_ms else float("nan")

@@ -139,3 +139,22 @@ def test_after_a_decision_a_still_hand_re_arms_the_recogniser(builtin_models):
     (first, onset1, at1), (_, onset2, at2) = rec.decisions
     assert first == "call_me" and at1 < len(kp)
     assert onset2 >= len(kp) and at2 > onset2  # the second gesture is found after the pause, from its own onset
+
+
+def test_run_live_maps_the_keypoints_through_a_skeleton_adapter(builtin_models, tmp_path):
+    from smashg_torch.pose.adapter import SkeletonAdapter, fit_adapter
+
+    ds, models = builtin_models
+    clip = next(c for c in ds.clips if c.name == "call_me_004")
+    clean = clip.extra["keypoints_clean"]
+    W = SkeletonAdapter.identity().weights.copy()
+    W[:63] *= 1.4  # another skeleton: a bigger hand, fingertips pushed off the palm
+    W[63, [3 * j + 1 for j in (4, 8, 12, 16, 20)]] = 0.012
+    other = SkeletonAdapter(W, "joint-affine").apply(clean)
+    adapter = fit_adapter(other, clean, "joint-affine", ridge=0.0)
+    assert np.allclose(adapter.apply(other), clean, atol=1e-9)
+    video = _video(tmp_path, len(clip))
+    plain = run_live(video, _ReplayEstimator(other), models, realtime=False)
+    mapped = run_live(video, _ReplayEstimator(other), models, realtime=False, adapter=adapter)
+    assert mapped.decisions and mapped.decisions[0][0] == "call_me"
+    assert [d[0] for d in plain.decisions] != [d[0] for d in mapped.decisions]

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from smashg_torch.analysis.roundtrip import (aligned_error_mm, background_image, forearm_mesh, render_and_extract, run_roundtrip,
+from smashg_torch.analysis.roundtrip import (aligned_error_mm, background_image, forearm_mesh, frame_pairs, render_and_extract, run_roundtrip,
                                              strip_figure, summary, table)
 from smashg_torch.errors import SmashgError
 
@@ -65,3 +65,14 @@ def test_a_rendered_clip_is_found_measured_and_recognised(tmp_path):
     png = strip_figure(videos, extracted, [("paper", "paper_002")], tmp_path / "strip.png", width=160)
     img = cv2.imread(str(png))
     assert img.shape[1] == 3 * 160 and img.shape[0] > 50
+    # the frame pairs an adapter learns from; the same render is reused, not made again
+    pred, truth = frame_pairs(rendered)
+    assert pred.shape == truth.shape and len(pred) >= row.found - 2 and np.isfinite(pred).all()
+    video = videos / "paper" / "paper_002.mp4"
+    stamp = video.stat().st_mtime_ns
+    again = render_and_extract([clip], tmp_path / "rt", background="dark", size=(480, 360), reuse=True)
+    assert video.stat().st_mtime_ns == stamp and np.array_equal(frame_pairs(again)[1], truth)
+    from smashg_torch.pose.adapter import fit_adapter
+
+    adapter = fit_adapter(pred, truth, "offset")
+    assert np.median(aligned_error_mm(adapter.apply(pred), truth)[0]) < np.median(aligned_error_mm(pred, truth)[0])

@@ -94,3 +94,18 @@ def test_remote_without_a_server_is_one_error_line(tmp_path, capsys, small_krr):
     video = write_video(tmp_path / "v.avi", [np.zeros((32, 32, 3), np.uint8)] * 3, fourcc="MJPG")
     line = _one_error(*run_main(main, ["--source", video, "--models", _two_models(small_krr, tmp_path / "ck"), "--backend", "remote"], capsys))
     assert "--server" in line
+
+
+def test_a_bad_adapter_is_one_error_line_and_a_good_one_runs(tmp_path, capsys, small_krr):
+    from support.videos import write_video
+
+    from smashg_torch.pose.adapter import SkeletonAdapter
+
+    video = write_video(tmp_path / "v.avi", [np.full((64, 64, 3), 120, np.uint8)] * 3, fps=15.0, fourcc="MJPG")
+    models = _two_models(small_krr, tmp_path / "ck")
+    line = _one_error(*run_main(main, ["--source", video, "--models", models, "--adapter", tmp_path / "none.npz"], capsys))
+    assert "none.npz" in line and "skeleton adapter" in line
+    adapter = SkeletonAdapter.identity().save(tmp_path / "a.npz")
+    code, out, err = run_main(main, ["--source", video, "--models", models, "--adapter", adapter, "--threads", "1", "--quiet"], capsys)
+    assert code in (0, None), err
+    assert "3 frames processed" in out
