@@ -14,6 +14,7 @@ import argparse
 from .cli import ArgumentParser, user_errors
 from .data.dataset import Dataset
 from .pose import extract as _extract
+from .pose.adapter import load_adapter
 from .pose.backend import available_backends
 from .pose.extract import FILTERS, LONG_GAP_POLICIES, ExtractOptions, extract
 from .pose.filters import DEFAULT_BETA, DEFAULT_MIN_CUTOFF
@@ -45,6 +46,7 @@ def parse_args(argv=None):
     p.add_argument("--handedness", default="auto", choices=("auto", "left", "right"), help="which hand it is (default: vote per clip)")
     p.add_argument("--mirrored-input", action="store_true", help="the video is mirrored (a selfie view)")
     p.add_argument("--mirror", action=argparse.BooleanOptionalAction, default=True, help="mirror right hands into left ones (default: on)")
+    p.add_argument("--adapter", default=None, help="a skeleton adapter .npz: map the keypoints onto its skeleton (default: none)")
     p.add_argument("--skip-bad", action="store_true", help="skip clips without a hand (warning) instead of failing")
     p.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None, help="progress bar (default: when stderr is a terminal)")
@@ -58,7 +60,8 @@ def run(args) -> Dataset:
                              handedness=args.handedness, mirrored_input=args.mirrored_input, mirror=args.mirror)
     return extract(args.input, args.out, label=args.label, backend=args.backend, options=options, overwrite=args.overwrite,
                    skip_bad=args.skip_bad, progress=args.progress, tracking=args.tracking, device=args.device,
-                   threads=args.threads, server=args.server, token=args.token)
+                   threads=args.threads, server=args.server, token=args.token,
+                   adapter=load_adapter(args.adapter) if args.adapter else None)
 
 
 def main(argv=None):

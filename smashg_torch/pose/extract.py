@@ -42,6 +42,11 @@ Gaps: leading and trailing frames without a hand are trimmed; inner gaps of at m
 ``--filter one-euro`` smooths the landmarks over time against jitter
 (:mod:`smashg_torch.pose.filters`; ``--min-cutoff``, ``--beta``), restarting at every gap.
 
+``--adapter FILE`` maps the world keypoints (after mirroring and filtering) onto another
+skeleton with a skeleton adapter (:mod:`smashg_torch.pose.adapter`; the provenance records
+``skeleton_adapter``), e.g. the built-in data's, so that models trained on it recognise the
+clips (``experiments/video_roundtrip.py`` fits one on rendered training videos).
+
 The dataset is built in a temporary folder and renamed to ``--out`` at the end (with
 ``--overwrite``, the old ``--out`` is renamed aside first and removed only once the new one is
 in place, so an interrupt leaves one whole dataset, old or new); a bad input
@@ -430,8 +435,9 @@ def write_dataset(dataset: Dataset, out: Path) -> Path:
 def extract(input_path, out, *, label: str | None = None, backend: str = "mediapipe", options: ExtractOptions | None = None,
             overwrite: bool = False, skip_bad: bool = False, progress: bool | None = None, tracking: bool = True,
             device: str = "cpu", threads: int | None = None, server: str | None = None, token: str | None = None,
-            log=print) -> Dataset:
-    """Extract every clip of ``input_path`` and write the dataset to ``out`` (atomically)."""
+            log=print, adapter=None) -> Dataset:
+    """Extract every clip of ``input_path`` and write the dataset to ``out`` (atomically);
+    ``adapter``: a :class:`~smashg_torch.pose.adapter.SkeletonAdapter` for the world keypoints."""
     options = (options or ExtractOptions()).check()
     out = check_writable(out, "--out", error=ExtractError)
     if out.exists() and not out.is_dir():
@@ -460,6 +466,10 @@ def extract(input_path, out, *, label: str | None = None, backend: str = "mediap
     if not clips:
         raise ExtractError(f"{input_path}: no clip could be extracted")
     _unique_names(clips)
+    if adapter is not None:
+        for c in clips:
+            c.keypoints = adapter.apply(c.keypoints)
+            c.provenance["skeleton_adapter"] = {"form": adapter.form, "ridge": adapter.ridge, "frames": adapter.frames}
     labels = sorted({c.label for c in clips})
     dataset = Dataset(clips, labels, description=f"hand keypoints extracted from {input_path} by smashg_torch.extract ({backend})")
     write_dataset(dataset, out)

@@ -184,6 +184,21 @@ def test_extract_with_filter_is_smoother(videos, tmp_path):
     assert np.abs(smooth.keypoints[0] - raw.keypoints[0]).max() == 0  # the first frame passes as is
 
 
+def test_extract_with_a_skeleton_adapter_maps_the_keypoints(videos, moving_clip, tmp_path):
+    from smashg_torch.pose.adapter import SkeletonAdapter
+
+    W = SkeletonAdapter.identity().weights.copy()
+    W[:63] *= 1.1
+    W[63, 3 * 8 + 2] = 0.01  # the index fingertip 1 cm along the palm frame's z
+    adapter = SkeletonAdapter(W, "joint-affine")
+    extract(videos["moving"], "--out", tmp_path / "a", "--label", "ok", "--adapter", adapter.save(tmp_path / "a.npz"))
+    (clip,) = load_dataset(tmp_path / "a").clips
+    assert clip.provenance["skeleton_adapter"]["form"] == "joint-affine"
+    assert np.allclose(clip.keypoints, adapter.apply(moving_clip.keypoints), atol=1e-6, equal_nan=True)
+    assert np.abs(clip.keypoints - moving_clip.keypoints)[clip.mask].max() > 0.005
+    assert np.allclose(clip.extra["image_keypoints"], moving_clip.extra["image_keypoints"], equal_nan=True)
+
+
 # --- bad input: one line, exit 2, nothing written ---------------------------------------------------------
 def _bad(tmp_path, videos):
     text = tmp_path / "notes.mp4"
@@ -198,6 +213,7 @@ def _bad(tmp_path, videos):
         ([videos["gaps"], "--long-gaps", "reject", "--backend", "mediapipe-lite"], "no hand in source frames 25..31"),
         ([videos["moving"], "--label", "a/b"], "invalid label"),
         ([videos["moving"], "--filter", "kalman"], "invalid choice"),
+        ([videos["moving"], "--adapter", tmp_path / "none.npz"], "none.npz: skeleton adapter file not found"),
     ]
 
 
