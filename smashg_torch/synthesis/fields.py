@@ -89,6 +89,10 @@ def common_space(models: dict[str, GestureModel], reference: str | None = None) 
     if reference not in models:
         raise SmashgError(f"reference gesture {reference!r} is not among the models ({', '.join(models)})")
     ref = models[reference]
+    second = [label for label, m in models.items() if getattr(m, "order", 1) != 1]
+    if second:
+        raise SmashgError(f"sequences and mixes combine first-order models; the model(s) of {', '.join(map(repr, second))} "
+                          f"learn a second-order state (state.order=2): train them with state.order=1")
     fields, shared = {}, True
     for label, m in models.items():
         if getattr(m, "order", 1) != getattr(ref, "order", 1):

@@ -458,9 +458,7 @@ def run_sequence(s: SequenceSettings, command: str, progress: bool = True) -> Se
 
     from tqdm import tqdm
 
-    from .. import __version__
-    from ..data.dataset import save_dataset
-    from ..fileio import check_out, staged_output, write_json
+    from ..fileio import check_out
     from .setup import load_setup, open_data
 
     t_start = time.perf_counter()
@@ -482,7 +480,21 @@ def run_sequence(s: SequenceSettings, command: str, progress: bool = True) -> Se
     check_values(s.n, total + 1, models[gestures[0]].dim)
     out = Path(s.out) if s.out else Path("runs") / "sequence" / f"{'+'.join(gestures)}_{s.model}_{s.solver}_d{s.delta:g}"
     check_out(out, "sequence.json")
+    common_space({g: models[g] for g in dict.fromkeys(gestures)}, reference=gestures[0])  # the models combine (first order, one state)
     bar = tqdm(total=3, desc="synthesis", disable=not progress, leave=False)  # after every check of the input
+    try:
+        return _synthesise_and_write(s, command, t_start, gestures, setups, models, starts, out, bar)
+    finally:
+        bar.close()  # also on an error, so that its message starts a line of its own
+
+
+def _synthesise_and_write(s, command, t_start, gestures, setups, models, starts, out, bar) -> SequenceRun:
+    import time
+
+    from .. import __version__
+    from ..data.dataset import save_dataset
+    from ..fileio import staged_output, write_json
+
     seq = synthesize_sequence(models, gestures, starts, n=s.n, sigma=s.sigma, seed=s.seed, steps=s.steps,
                               return_steps=s.return_steps, window=s.window, delta=s.delta, solver=s.solver,
                               return_speed=s.return_speed, rtol=s.rtol, atol=s.atol)
@@ -516,5 +528,4 @@ def run_sequence(s: SequenceSettings, command: str, progress: bool = True) -> Se
         config["wall_seconds"] = time.perf_counter() - t_start
         write_json(tmp / "sequence.json", config)
     bar.update(1)
-    bar.close()
     return SequenceRun(out, seq, config)

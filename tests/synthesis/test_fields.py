@@ -96,3 +96,14 @@ def test_scheduled_weights_ramp_smoothly_and_sum_to_one():
     assert np.abs(np.diff(v)).max() < 0.5  # a hard switch would change it by 2 in one frame
     with pytest.raises(SmashgError, match="longer than the shortest phase"):
         ScheduledField([a, b], [0, 1], [0.0, 2.0], 4.0)
+
+
+def test_second_order_models_are_refused_with_a_clear_message():
+    import dataclasses
+
+    std = Standardizer(np.zeros(4), np.ones(4))
+    a = GestureModel(Dyn(Linear(np.eye(4), np.zeros(4))), std, "a", None, {})
+    b = dataclasses.replace(GestureModel(Dyn(Linear(-np.eye(4), np.zeros(4))), std, "b", None, {}), order=2)
+    assert common_space({"a": a, "a2": a}).shared
+    with pytest.raises(SmashgError, match=r"first-order models; the model\(s\) of 'b' learn a second-order state"):
+        common_space({"a": a, "b": b})
