@@ -12,7 +12,7 @@ recovered keypoints first mapped onto the built-in skeleton by a skeleton adapte
 (:mod:`smashg_torch.pose.adapter`, ``--adapter-form``, ``--adapter-ridge``) fitted on the
 training clips' rendered videos only (recovered vs rendered truth, frame by frame; written to
 ``OUT/adapter.npz``; the form and ridge were chosen on a split of the training clips,
-``experiments/skeleton_adapter.py``). ``--reuse`` keeps videos and extractions already in
+``experiments/skeleton_adapter.py``; ``--adapter FILE`` uses a saved one instead). ``--reuse`` keeps videos and extractions already in
 ``OUT`` and ``OUT/train`` when they were made with the same clips and settings. Each held-out clip is rendered (IK fit, mesh with a forearm, the
 clip's camera) to ``OUT/videos``, extracted with the ONNX MediaPipe models (``OUT/extracted``)
 and streamed through the live recogniser (every frame, no pacing). Prints a table per model
@@ -40,7 +40,7 @@ from smashg_torch.data.dataset import Dataset  # noqa: E402
 from smashg_torch.dynamics.fitting import fit_models  # noqa: E402
 from smashg_torch.features import FeatureSpec  # noqa: E402
 from smashg_torch.fileio import atomic_write  # noqa: E402
-from smashg_torch.pose.adapter import FORMS, fit_adapter  # noqa: E402
+from smashg_torch.pose.adapter import FORMS, fit_adapter, load_adapter  # noqa: E402
 
 TITLES = {"keypoints": "the built-in keypoints", "video": "keypoints recovered from rendered training videos",
           "keypoints+adapter": "the built-in keypoints, the recovered held-out keypoints through the skeleton adapter "
@@ -57,6 +57,7 @@ def main(argv=None):
                    help="keypoints, video, keypoints+adapter (comma-separated; default: all three)")
     p.add_argument("--adapter-form", default="linear", choices=FORMS, help="the skeleton adapter's form (default: linear)")
     p.add_argument("--adapter-ridge", type=float, default=1e-3, help="its ridge toward the identity (default: 1e-3)")
+    p.add_argument("--adapter", default=None, help="use this saved adapter (.npz) instead of fitting one (e.g. one fitted on another background)")
     p.add_argument("--reuse", action="store_true", help="reuse videos and extractions in OUT made with the same clips and settings")
     p.add_argument("--background", default="dark", choices=BACKGROUNDS)
     p.add_argument("--size", default="640x480", help="video size WxH")
@@ -77,7 +78,7 @@ def main(argv=None):
         if how not in TITLES:
             p.error(f"--train-on: unknown {how!r} ({', '.join(TITLES)})")
     sets, adapter, train_rendered = {}, None, None
-    if "video" in modes or "keypoints+adapter" in modes:
+    if "video" in modes or ("keypoints+adapter" in modes and not args.adapter):
         t0 = time.perf_counter()
         train_rendered = render_and_extract([ds.clips[i] for i in train], out / "train", **render_kw)
         if not train_rendered[1]:
@@ -90,7 +91,11 @@ def main(argv=None):
             got = list(train_rendered[1].values())
             rec = Dataset(got, sorted({c.label for c in got}))
             sets[how] = fit_models(rec, rec.labels, "krr", spec=FeatureSpec())
-        if how == "keypoints+adapter":
+        if how == "keypoints+adapter" and args.adapter:
+            adapter = load_adapter(args.adapter)
+            print(f"read {args.adapter}: {adapter.form}, ridge {adapter.ridge:g}, fitted on {adapter.frames} frames")
+            sets[how] = sets["keypoints"]
+        elif how == "keypoints+adapter":
             pred, truth = frame_pairs(train_rendered)
             adapter = fit_adapter(pred, truth, args.adapter_form, args.adapter_ridge)
             before, after = aligned_error_mm(pred, truth)[0], aligned_error_mm(adapter.apply(pred), truth)[0]
