@@ -18,7 +18,8 @@ clip's camera) to ``OUT/videos``, extracted with the ONNX MediaPipe models (``OU
 and streamed through the live recogniser (every frame, no pacing). Prints a table per model
 set (one line per clip, then the summary, markdown) and writes them to ``OUT/table.md``;
 ``OUT/strip.png`` shows the first held-out clip of each gesture (first, middle, last frame)
-with the landmarks the pose models found.
+with the landmarks the pose models found; ``OUT/adapter.png`` (with the adapter) a frame of each
+of them as skeletons: the truth, the pose models' keypoints and the adapter's.
 """
 from __future__ import annotations
 
@@ -32,7 +33,7 @@ import torch  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from smashg_torch.analysis.roundtrip import (BACKGROUNDS, aligned_error_mm, frame_pairs, holdout_clips,  # noqa: E402
+from smashg_torch.analysis.roundtrip import (BACKGROUNDS, adapter_figure, aligned_error_mm, frame_pairs, holdout_clips,  # noqa: E402
                                              render_and_extract, run_roundtrip, strip_figure, table)
 from smashg_torch.cli import ArgumentParser, user_errors  # noqa: E402
 from smashg_torch.data.builtin import open_dataset  # noqa: E402
@@ -106,6 +107,8 @@ def main(argv=None):
     rendered = render_and_extract(clips, out, **render_kw)
     firsts = list({c.label: (c.label, c.name) for c in reversed(clips)}.values())[::-1]
     print(f"wrote {strip_figure(rendered[2], rendered[1], firsts, out / 'strip.png')}")
+    if adapter is not None:
+        print(f"wrote {adapter_figure(rendered, adapter, firsts, out / 'adapter.png')}")
     texts = []
     for how in [m for m in TITLES if m in modes]:
         rows = run_roundtrip(clips, sets[how], out, rendered=rendered, adapter=adapter if how == "keypoints+adapter" else None, **kw)

@@ -384,3 +384,44 @@ def strip_figure(videos, extracted: dict, keys: list[tuple[str, str]], path, wid
         raise SmashgError("no video frames to draw")
     sheet = np.concatenate(rows, axis=0)
     return atomic_write(path, lambda tmp: cv2.imwrite(tmp + ".png", sheet) and Path(tmp + ".png").replace(tmp))
+
+
+def adapter_figure(rendered: tuple, adapter, keys: list[tuple[str, str]], path) -> Path:
+    """A PNG: for each (label, name) in ``keys`` (one column each) the middle frame where the
+    pose models found the hand, wrist-centred, seen face-on to the TRUTH's palm (one rotation for
+    all three, no alignment, so a turned estimate shows): the rendered truth (grey), the pose
+    models' keypoints (red) and the same mapped through ``adapter`` (green), with each one's
+    mean per-joint distance to the truth."""
+    from ..features import palm_frame
+    from .plots import _save, draw_skeleton, plt
+
+    truths, extracted, _ = rendered
+    cols = []
+    for key in keys:
+        got = extracted.get(key)
+        if got is None:
+            continue
+        idx = np.asarray(got.extra["frame_index"], dtype=int)
+        det = np.flatnonzero(got.mask & ~np.asarray(got.extra["interpolated"], dtype=bool))
+        det = [k for k in det if np.isfinite(truths[key][idx[k]]).all()]
+        if det:
+            k = det[len(det) // 2]
+            cols.append((key, idx[k], truths[key][idx[k]], got.keypoints[k], adapter.apply(got.keypoints[k])))
+    if not cols:
+        raise SmashgError("no frame with a found hand to draw")
+    fig, axes = plt.subplots(1, len(cols), figsize=(2.4 * len(cols), 2.9), squeeze=False)
+    for ax, ((label, name), t, truth, pred, mapped) in zip(axes[0], cols):
+        R = palm_frame(truth)
+        centred = [1000 * (k - k[0]) @ R.T for k in (truth, pred, mapped)]  # truth's palm frame: index knuckle on +x
+        err = [np.linalg.norm(c - centred[0], axis=-1).mean() for c in centred[1:]]
+        for c, color, what in zip(centred, ("0.55", "C3", "C2"), ("rendered truth", "pose models", "through the adapter")):
+            draw_skeleton(ax, np.stack([c[:, 2], -c[:, 0], c[:, 1]], axis=-1), color=color, label=what)
+        ax.set_aspect("equal")
+        ax.invert_yaxis()
+        ax.set_xticks([])
+        ax.set_yticks([])
+        ax.set_title(f"{name} frame {t}\nred {err[0]:.0f} mm, green {err[1]:.0f} mm", fontsize=8)
+    fig.legend(*axes[0, 0].get_legend_handles_labels(), fontsize=7, loc="lower center", ncol=3, bbox_to_anchor=(0.5, -0.08))
+    fig.suptitle("Held-out frames, wrist-centred, face-on to the true palm: truth (grey), MediaPipe (red), "
+                 "through the skeleton adapter (green)", fontsize=8, y=1.06)
+    return _save(fig, path)

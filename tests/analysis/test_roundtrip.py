@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from smashg_torch.analysis.roundtrip import (aligned_error_mm, background_image, forearm_mesh, frame_pairs, render_and_extract, run_roundtrip,
+from smashg_torch.analysis.roundtrip import (adapter_figure, aligned_error_mm, background_image, forearm_mesh, frame_pairs, render_and_extract, run_roundtrip,
                                              strip_figure, summary, table)
 from smashg_torch.errors import SmashgError
 
@@ -76,3 +76,7 @@ def test_a_rendered_clip_is_found_measured_and_recognised(tmp_path):
 
     adapter = fit_adapter(pred, truth, "offset")
     assert np.median(aligned_error_mm(adapter.apply(pred), truth)[0]) < np.median(aligned_error_mm(pred, truth)[0])
+    png = adapter_figure(rendered, adapter, [("paper", "paper_002"), ("paper", "missing")], tmp_path / "adapter.png")
+    assert cv2.imread(str(png)).shape[1] > 150
+    with pytest.raises(SmashgError, match="no frame"):
+        adapter_figure(rendered, adapter, [("paper", "missing")], tmp_path / "none.png")
