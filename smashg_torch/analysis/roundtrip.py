@@ -17,6 +17,12 @@ only a minority of frames (fists especially) -- on a ``plain`` (the renderer's l
 Keypoint error: MediaPipe's world landmarks have their own origin and scale, so every frame is
 aligned to the truth by a similarity (:func:`smashg_torch.hand_model.ik.similarity_align`)
 before the mean per-joint distance (mm) is taken; the scale it needed is reported too.
+
+Skeleton adapter: MediaPipe's skeleton differs from the built-in one systematically, so models
+trained on the built-in keypoints recognise no recovered clip. :func:`frame_pairs` gives the
+(recovered, truth) frame pairs of rendered TRAINING clips, on which a
+:class:`~smashg_torch.pose.adapter.SkeletonAdapter` is fitted; :func:`run_roundtrip` maps the
+recovered keypoints through it (``adapter``), :func:`adapter_figure` draws its effect.
 """
 from __future__ import annotations
 
