@@ -45,9 +45,9 @@ class Entry:
         return (self.dataset / self.clip.label / f"{self.clip.name}.npz").resolve()
 
     def describe(self) -> dict:
-        rel = self.dataset.relative_to(self.root).as_posix() if self.dataset != self.root else "."
+        folder = self.root.name if self.dataset == self.root else f"{self.root.name}/{self.dataset.relative_to(self.root).as_posix()}"
         return {"id": self.index, "name": self.clip.name, "label": self.clip.label, "kind": self.kind,
-                "frames": len(self.clip), "fps": float(self.clip.fps), "folder": f"{self.root.name}/{rel}",
+                "frames": len(self.clip), "fps": float(self.clip.fps), "folder": folder,
                 "source": self.clip.provenance.get("source", "") if isinstance(self.clip.provenance, dict) else ""}
 
 

@@ -160,39 +160,99 @@ class Planes:
         with self._lock:
             return self._plane(entry)
 
+    def _segments(self, entry: Entry) -> list[str] | None:
+        """Per-frame gesture of a sequence clip (its ``segment_label`` array), if it has one."""
+        labels = entry.clip.extra.get("segment_label") if isinstance(entry.clip.extra, dict) else None
+        if labels is None or len(labels) != len(entry.clip):
+            return None
+        return [str(x) for x in np.asarray(labels).ravel()]
+
     def _plane(self, entry: Entry) -> dict:
+        segments = self._segments(entry) if entry.label not in self.catalog.models else None
+        if segments:
+            return self._sequence_plane(entry, segments)
         model, folder = self._model(entry.label)
         if model is None:
             return {"model": None, "why": f"no trained model for {entry.label!r} under the served folders"}
-        from ..analysis.evaluation import standardised_states
-        from ..analysis.plots import field_on_grid, fit_plane
-
         try:
-            own = standardised_states(model, entry.clip)
-            others = [standardised_states(model, e.clip) for e in self.catalog.same_gesture(entry) if e is not entry]
+            own = standardised(model, entry.clip)
+            others = [standardised(model, e.clip) for e in self.catalog.same_gesture(entry) if e is not entry]
         except SmashgError as exc:
             return {"model": None, "why": f"the model in {folder.name} does not fit this clip ({exc})"}
         # the plane of the gesture's real clips (the same for every clip of the gesture, so two
         # views compare); a clip's own frames only when there is no real clip to fit it on
-        frames = np.concatenate(others + ([own] if entry.kind == "real" or not others else []))
-        frames = frames[np.isfinite(frames).all(axis=1)]
-        pca = fit_plane(frames)
-        pts = pca.transform(frames)
-        lo, hi = pts.min(axis=0), pts.max(axis=0)
-        pad = 0.15 * (hi - lo) + 1e-9
-        lo, hi = lo - pad, hi + pad
-        grid, arrows = field_on_grid(model, pca, lo, hi, n=PLANE_GRID)
-        arrows = np.nan_to_num(arrows, nan=0.0, posinf=0.0, neginf=0.0)
-
-        def path(z):
-            ok = np.isfinite(z).all(axis=1)
-            p = np.full((len(z), 2), np.nan)
-            if ok.any():
-                p[ok] = pca.transform(z[ok])
-            return [None if not np.isfinite(q).all() else [round(float(q[0]), 4), round(float(q[1]), 4)] for q in p]
-
+        pca, lo, hi = _plane_of(others + ([own] if entry.kind == "real" or not others else []))
+        grid, arrows = _field(model, pca, lo, hi)
         return {"model": f"{folder.parent.name}/{folder.name}", "gesture": entry.label,
-                "bounds": [lo.round(4).tolist(), hi.round(4).tolist()],
-                "grid": grid.round(4).tolist(), "arrows": arrows.round(4).tolist(),
-                "trajectory": path(own), "others": [path(z) for z in others[:12]],
+                "bounds": [lo.round(4).tolist(), hi.round(4).tolist()], "grid": grid.round(4).tolist(),
+                "arrows": arrows, "trajectory": _path(pca, own), "others": [_path(pca, z) for z in others[:12]],
                 "explained": [round(float(v), 3) for v in pca.explained_variance_ratio_]}
+
+    def _sequence_plane(self, entry: Entry, segments: list[str]) -> dict:
+        """A sequence: one plane for all its gestures (their real clips, in the first gesture's
+        model's standardised space), and each gesture's field, the one drawn changing with the
+        frame's segment (``frame_field``: an index into ``fields``, -1 where the frame is a
+        return between gestures, which no learned field drives). Needs the gestures' models to
+        share one standardiser (one train run)."""
+        from ..synthesis.fields import same_standardizer
+
+        gestures = [g for g in dict.fromkeys(segments) if g in self.catalog.models]  # not the returns
+        if not gestures:
+            return {"model": None, "why": f"no trained model for the gestures of {entry.label!r} under the served folders"}
+        models = {}
+        for g in gestures:
+            model, folder = self._model(g)
+            if model is None:
+                return {"model": None, "why": f"no trained model for {g!r} (a gesture of this sequence) under the served folders"}
+            models[g] = (model, folder)
+        ref = models[gestures[0]][0]
+        if not all(same_standardizer(m.standardizer, ref.standardizer) for m, _ in models.values()):
+            return {"model": None, "why": "the models of this sequence's gestures have different standardisers (train them in one run)"}
+        try:
+            own = standardised(ref, entry.clip)
+            real = [standardised(ref, e.clip) for e in self.catalog.entries if e.kind == "real" and e.label in models]
+        except SmashgError as exc:
+            return {"model": None, "why": f"the models do not fit this clip ({exc})"}
+        pca, lo, hi = _plane_of(real or [own])
+        grid, _ = _field(ref, pca, lo, hi)
+        fields = [{"gesture": g, "model": f"{f.parent.name}/{f.name}", "arrows": _field(m, pca, lo, hi)[1]}
+                  for g, (m, f) in models.items()]
+        index = {g: i for i, g in enumerate(gestures)}
+        return {"model": " + ".join(x["model"] for x in fields), "gesture": entry.label,
+                "bounds": [lo.round(4).tolist(), hi.round(4).tolist()], "grid": grid.round(4).tolist(),
+                "arrows": fields[0]["arrows"], "fields": fields, "frame_field": [index.get(g, -1) for g in segments],
+                "frame_label": segments,
+                "trajectory": _path(pca, own), "others": [], "explained": [round(float(v), 3) for v in pca.explained_variance_ratio_]}
+
+
+def standardised(model, clip) -> np.ndarray:
+    from ..analysis.evaluation import standardised_states
+
+    return standardised_states(model, clip)
+
+
+def _plane_of(frames_list):
+    from ..analysis.plots import fit_plane
+
+    frames = np.concatenate(frames_list)
+    frames = frames[np.isfinite(frames).all(axis=1)]
+    pca = fit_plane(frames)
+    pts = pca.transform(frames)
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    pad = 0.15 * (hi - lo) + 1e-9
+    return pca, lo - pad, hi + pad
+
+
+def _field(model, pca, lo, hi):
+    from ..analysis.plots import field_on_grid
+
+    grid, arrows = field_on_grid(model, pca, lo, hi, n=PLANE_GRID)
+    return grid, np.nan_to_num(arrows, nan=0.0, posinf=0.0, neginf=0.0).round(4).tolist()
+
+
+def _path(pca, z):
+    ok = np.isfinite(z).all(axis=1)
+    p = np.full((len(z), 2), np.nan)
+    if ok.any():
+        p[ok] = pca.transform(z[ok])
+    return [None if not np.isfinite(q).all() else [round(float(q[0]), 4), round(float(q[1]), 4)] for q in p]

@@ -145,3 +145,32 @@ def test_symlinks_out_of_the_served_folder_are_not_followed(viewer_folder, tmp_p
 def test_it_listens_on_this_machine_only_unless_told(viewer_folder):
     with ViewerThread(build_catalog([viewer_folder / "real"])) as srv:
         assert srv.server.server_address[0] == "127.0.0.1" and srv.url.startswith("http://127.0.0.1:")
+
+
+def test_a_sequence_clip_gets_the_field_of_the_gesture_each_frame_belongs_to(viewer_folder, tmp_path):
+    from smashg_torch.data import Clip, Dataset, load_dataset, save_dataset
+    from smashg_torch.dynamics.fitting import fit_models
+    from smashg_torch.features import FeatureSpec
+
+    served = tmp_path / "served"
+    shutil.copytree(viewer_folder / "real", served / "real")
+    ds = load_dataset(served / "real")
+    for g, m in fit_models(ds, ["ok", "paper"], "krr", spec=FeatureSpec()).items():  # one run: one standardiser
+        m.save(served / "checkpoints" / g / "krr")
+    ok, paper = (next(c for c in ds.clips if c.label == g).keypoints for g in ("ok", "paper"))
+    ok, paper = ok[np.isfinite(ok).all(axis=(1, 2))], paper[np.isfinite(paper).all(axis=(1, 2))]  # valid frames
+    segments = ["ok"] * len(ok) + ["return"] * 3 + ["paper"] * len(paper)
+    keypoints = np.concatenate([ok, np.repeat(ok[-1:], 3, axis=0), paper])
+    seq = Clip("seq_000", "ok+paper", np.ones(len(segments), bool), keypoints=keypoints,
+               provenance={"source": "sequence"}, extra={"segment_label": np.array(segments)})
+    save_dataset(Dataset([seq], ["ok+paper"]), served / "sequence" / "trajectories")
+    cat = build_catalog([served])
+    entry = next(e for e in cat.entries if e.label == "ok+paper")
+    assert entry.kind == "synthesised"
+    with ViewerThread(cat) as srv:
+        plane = json.loads(get(srv, f"/api/clips/{entry.index}/plane")[2])
+    assert [f["gesture"] for f in plane["fields"]] == ["ok", "paper"]
+    assert plane["frame_field"] == [0] * len(ok) + [-1] * 3 + [1] * len(paper)
+    assert len(plane["trajectory"]) == len(segments)
+    a, b = (np.asarray(f["arrows"]) for f in plane["fields"])
+    assert a.shape == b.shape == (15 * 15, 2) and np.abs(a - b).max() > 1e-3  # two different fields

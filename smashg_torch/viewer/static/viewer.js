@@ -84,7 +84,9 @@ class View {
     this.applyVisibility();
     this.plane = await planeRequest;
     $('note' + this.key).textContent = this.plane.model
-      ? `PCA plane of ${this.plane.gesture}'s real clips (grey), field of ${this.plane.model}; red: this clip`
+      ? (this.plane.fields
+        ? `one PCA plane for the sequence's gestures; the field of the gesture playing; red: this clip`
+        : `PCA plane of ${this.plane.gesture}'s real clips (grey), field of ${this.plane.model}; red: this clip`)
       : this.plane.why;
     this.drawPlane();
   }
@@ -150,9 +152,13 @@ class View {
     const [lo, hi] = p.bounds, m = 14;
     const sx = (cv.width - 2 * m) / (hi[0] - lo[0]), sy = (cv.height - 2 * m) / (hi[1] - lo[1]);
     const X = (x) => m + (x - lo[0]) * sx, Y = (y) => cv.height - m - (y - lo[1]) * sy;
-    g.strokeStyle = '#9aa3ad'; g.lineWidth = 1;
-    p.grid.forEach(([x, y], i) => {
-      const [dx, dy] = p.arrows[i], x2 = x + dx, y2 = y + dy;
+    // a sequence carries one field per gesture: draw the one that drives the current frame
+    const k = Math.max(0, this.frame);
+    const which = p.fields ? p.frame_field[Math.min(k, p.frame_field.length - 1)] : 0;
+    const arrows = p.fields ? (which >= 0 ? p.fields[which].arrows : null) : p.arrows;
+    g.strokeStyle = '#9aa3ad'; g.fillStyle = '#9aa3ad'; g.lineWidth = 1;
+    if (arrows) p.grid.forEach(([x, y], i) => {
+      const [dx, dy] = arrows[i], x2 = x + dx, y2 = y + dy;
       g.beginPath(); g.moveTo(X(x), Y(y)); g.lineTo(X(x2), Y(y2)); g.stroke();
       const a = Math.atan2(Y(y2) - Y(y), X(x2) - X(x)), len = Math.hypot(X(x2) - X(x), Y(y2) - Y(y));
       if (len > 2) {
@@ -171,8 +177,9 @@ class View {
     const q = p.trajectory[Math.max(0, this.frame)];
     if (q) { g.fillStyle = '#c0392b'; g.beginPath(); g.arc(X(q[0]), Y(q[1]), 5, 0, 2 * Math.PI); g.fill(); }
     g.fillStyle = '#555'; g.font = '11px system-ui';
-    g.fillText(`PC1 ${Math.round(100 * p.explained[0])}%, PC2 ${Math.round(100 * p.explained[1])}%`, m, 12);
-    g.fillStyle = '#9aa3ad';
+    const now = p.fields ? `; now: ${which >= 0 ? p.fields[which].gesture : 'return'}` : '';
+    g.fillText(`PC1 ${Math.round(100 * p.explained[0])}%, PC2 ${Math.round(100 * p.explained[1])}%${now}`, m, 12);
+    document.body.dataset['field' + this.key] = p.fields ? (which >= 0 ? p.fields[which].gesture : 'return') : p.gesture;
   }
 }
 
