@@ -41,6 +41,22 @@ def run_python(args, cwd, timeout=300):
     return subprocess.run([sys.executable, *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
 
 
+def run_module(args, cwd, timeout=300):
+    """``python -m ARGS`` (e.g. ``["smashg_torch.train", "gesture=ok"]``) as :func:`run_python`."""
+    return run_python(["-m", *args], cwd, timeout)
+
+
+@pytest.fixture(scope="session")
+def small_builtin(tmp_path_factory):
+    """The built-in generator's data, 4 clips per gesture (seed 5), for end-to-end command tests
+    (read only: a test that changes data makes its own)."""
+    from smashg_torch.data.synthetic import write_builtin_dataset
+
+    root = tmp_path_factory.mktemp("small_builtin") / "builtin"
+    write_builtin_dataset(root, n_clips=4, seed=5)
+    return root
+
+
 def run_main(main, argv, capsys):
     """Run a command's ``main(argv)`` in-process; returns (exit code, stdout, stderr)."""
     try:

@@ -3,20 +3,13 @@ import json
 
 import numpy as np
 import pytest
-from conftest import run_python
-
-from smashg_torch.data.synthetic import write_builtin_dataset
+from conftest import run_module
 
 
-def run(args, cwd):
-    return run_python(["-m", *args], cwd)
 
-
-@pytest.fixture(scope="module")
-def small_data(tmp_path_factory):
-    root = tmp_path_factory.mktemp("data") / "builtin"
-    write_builtin_dataset(root, n_clips=4, seed=5)
-    return root
+@pytest.fixture
+def small_data(small_builtin):
+    return small_builtin
 
 
 def no_motion_errors(root, holdout):
@@ -43,7 +36,7 @@ def no_motion_errors(root, holdout):
 
 def test_demo_end_to_end(small_data, tmp_path):
     out = tmp_path / "demo"
-    r = run(["smashg_torch.demo", "--out", str(out), "--data", str(small_data), "--holdout", "1", "--n-synth", "3",
+    r = run_module(["smashg_torch.demo", "--out", str(out), "--data", str(small_data), "--holdout", "1", "--n-synth", "3",
              "--render", "ok,thumbs-up"], tmp_path)
     assert r.returncode == 0, r.stderr
     metrics = json.loads((out / "metrics.json").read_text())
@@ -68,13 +61,13 @@ def test_demo_end_to_end(small_data, tmp_path):
 
 
 def test_demo_rejects_an_unknown_gesture_to_render(small_data, tmp_path):
-    r = run(["smashg_torch.demo", "--out", str(tmp_path / "o"), "--data", str(small_data), "--render", "wave"], tmp_path)
+    r = run_module(["smashg_torch.demo", "--out", str(tmp_path / "o"), "--data", str(small_data), "--render", "wave"], tmp_path)
     assert r.returncode == 2 and "unknown gesture(s) wave" in r.stderr
 
 
 def test_demo_refuses_a_folder_that_is_not_a_dataset(tmp_path):
     (tmp_path / "junk").mkdir()
     (tmp_path / "junk" / "file.txt").write_text("x")
-    r = run(["smashg_torch.demo", "--out", str(tmp_path / "o"), "--data", str(tmp_path / "junk")], tmp_path)
+    r = run_module(["smashg_torch.demo", "--out", str(tmp_path / "o"), "--data", str(tmp_path / "junk")], tmp_path)
     assert r.returncode == 2 and "not a dataset" in r.stderr
     assert not (tmp_path / "o" / "metrics.json").exists()

@@ -3,27 +3,20 @@ import json
 
 import numpy as np
 import pytest
-from conftest import run_python
+from conftest import run_module
 
 from smashg_torch import train
 from smashg_torch.config import compose
 from smashg_torch.data import Clip, Dataset, save_dataset
-from smashg_torch.data.synthetic import write_builtin_dataset
 
 
-def run(args, cwd):
-    return run_python(["-m", *args], cwd)
-
-
-@pytest.fixture(scope="module")
-def small_data(tmp_path_factory):
-    root = tmp_path_factory.mktemp("data") / "builtin"
-    write_builtin_dataset(root, n_clips=4, seed=5)
-    return root
+@pytest.fixture
+def small_data(small_builtin):
+    return small_builtin
 
 
 def test_train_one_gesture_writes_a_checkpoint(small_data, tmp_path):
-    r = run(["smashg_torch.train", "gesture=OK", f"data.path={small_data}", "data.holdout=1"], tmp_path)
+    r = run_module(["smashg_torch.train", "gesture=OK", f"data.path={small_data}", "data.holdout=1"], tmp_path)
     assert r.returncode == 0, r.stderr
     folder = tmp_path / "checkpoints" / "ok" / "krr"
     meta = json.loads((folder / "model.json").read_text())
@@ -43,7 +36,7 @@ def test_train_one_gesture_writes_a_checkpoint(small_data, tmp_path):
     (["trainer.nonsense=1"], "nonsense"),
 ])
 def test_train_bad_input_is_one_clear_line(small_data, tmp_path, args, message):
-    r = run(["smashg_torch.train", f"data.path={small_data}", *args], tmp_path)
+    r = run_module(["smashg_torch.train", f"data.path={small_data}", *args], tmp_path)
     assert r.returncode == 2
     assert message in r.stderr and "Traceback" not in r.stderr
     assert r.stderr.strip().count("\n") == 0
@@ -58,7 +51,7 @@ def test_train_on_generic_state_trajectories(tmp_path):
             y = np.cumsum(rng.normal(size=(20, 4)), axis=0) * (1 if label == "a" else -1)
             clips.append(Clip(f"{label}{i}", label, np.ones(20, bool), states=y, handedness="unknown"))
     save_dataset(Dataset(clips, ["a", "b"]), tmp_path / "states")
-    r = run(["smashg_torch.train", "gesture=all", "pooled=true", f"data.path={tmp_path / 'states'}", "data.generate=false"], tmp_path)
+    r = run_module(["smashg_torch.train", "gesture=all", "pooled=true", f"data.path={tmp_path / 'states'}", "data.generate=false"], tmp_path)
     assert r.returncode == 0, r.stderr
     assert sorted(p.name for p in (tmp_path / "checkpoints").iterdir()) == ["a", "all", "b"]
     meta = json.loads((tmp_path / "checkpoints" / "all" / "krr" / "model.json").read_text())
