@@ -47,7 +47,7 @@ from .. import __version__
 from ..dynamics import VectorField
 from ..errors import ConfigError, SmashgError
 from ..fileio import check_out, staged_output, write_json
-from ..synthesis.setup import (DEFAULT_CHECKPOINTS, DEFAULT_DATA, MAX_DURATION, MAX_STEPS, check_max_steps, check_model_name,
+from ..synthesis.setup import (MAX_DURATION, SetupOptions, check_max_steps, check_model_name,
                                check_positive, check_solver, check_starts, check_tolerance, check_values, load_setup, max_abs,
                                start_states)
 
@@ -283,19 +283,14 @@ def reference_line(c: Comparison) -> str:
 
 
 @dataclass
-class ComparisonSettings:
+class ComparisonSettings(SetupOptions):
     """What :func:`compare_checkpoint` compares; the names and defaults are the ``compare`` command's
-    options. ``deltas``, ``solvers``: lists, or comma-separated text (as the command gets them)."""
+    options (those of :class:`~smashg_torch.synthesis.setup.SetupOptions` and these).
+    ``gesture`` is required. ``deltas``, ``solvers``: lists, or comma-separated text (as the
+    command gets them)."""
 
-    gesture: str
-    model: str = "krr"
+    gesture: str = field()  # required here (no default; the inherited field keeps its place, first)
     n: int = 5
-    sigma: float = 0.1
-    seed: int = 0
-    checkpoints: str = DEFAULT_CHECKPOINTS
-    data: str = DEFAULT_DATA
-    out: str | None = None
-    max_steps: int = MAX_STEPS
     deltas: str | list[float] = ",".join(f"{d:g}" for d in DEFAULT_DELTAS)
     solvers: str | list[str] = ",".join(DEFAULT_SOLVERS)
     horizon: float = 30.0

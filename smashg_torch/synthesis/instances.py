@@ -13,7 +13,7 @@ from ..data.dataset import Clip, Dataset
 from ..dynamics import GestureModel
 from ..errors import SmashgError
 from ..features import FeatureSpec
-from ..features import clip_states, states_to_keypoints
+from ..features import states_to_keypoints
 from ..dynamics.second_order import model_clip_states, model_positions
 
 

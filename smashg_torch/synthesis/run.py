@@ -32,7 +32,7 @@ from ..labels import ALL, is_all
 from .instances import synthesize
 from .posterior import add_sample_args, check_sampling  # noqa: F401 (add_sample_args: the rollout command's --sample)
 from .mixing import add_mix_args  # noqa: F401 (the rollout command's --mix)
-from .setup import (DEFAULT_CHECKPOINTS, DEFAULT_DATA, MAX_DELTA, MAX_DURATION, MAX_STEPS, Setup, check_model_name, check_positive,
+from .setup import (MAX_DELTA, SetupOptions, MAX_DURATION, Setup, check_model_name, check_positive,
                     check_solver, check_starts, check_steps, check_tolerance, check_values, load_setup, max_abs, named_clips,
                     open_data, read_start_clips, resolve_gesture_list)
 
@@ -41,8 +41,9 @@ PLOT_BOUND_FACTOR = 3.0
 
 
 @dataclass
-class RolloutSettings:
-    """Everything a rollout run needs; the names and defaults are the ``rollout`` command's options.
+class RolloutSettings(SetupOptions):
+    """Everything a rollout run needs; the names and defaults are the ``rollout`` command's options
+    (those of :class:`~.setup.SetupOptions` and these).
 
     ``gesture``: a label, a comma-separated list of labels, or 'all'; ``n``: None for 5 starts
     (one per start with ``clips`` or ``starts``); ``clips``: comma-separated clip names to start
@@ -50,15 +51,7 @@ class RolloutSettings:
     ``mix``: ``LABEL:WEIGHT,...`` -- roll out the weighted sum of those gestures' fields
     (:mod:`.mixing`) instead of ``gesture``."""
 
-    gesture: str | None = None
-    model: str = "krr"
-    n: int | None = None
-    sigma: float = 0.1
-    seed: int = 0
-    checkpoints: str = DEFAULT_CHECKPOINTS
-    data: str = DEFAULT_DATA
-    out: str | None = None
-    max_steps: int = MAX_STEPS
+    n: int | None = None  # here None: 5, or one per start of ``clips`` / ``starts``
     clips: str | None = None
     starts: str | None = None
     no_plot: bool = False

@@ -60,6 +60,22 @@ def add_setup_args(p: argparse.ArgumentParser, gesture_help: str = GESTURE_HELP,
                    help=f"refuse more steps than this per trajectory (default: {MAX_STEPS})")
 
 
+@dataclass
+class SetupOptions:
+    """The options of :func:`add_setup_args` as settings (the same names and defaults), the
+    common part of the ``rollout`` and ``compare`` settings."""
+
+    gesture: str | None = None
+    model: str = "krr"
+    n: int | None = 5
+    sigma: float = 0.1
+    seed: int = 0
+    checkpoints: str = DEFAULT_CHECKPOINTS
+    data: str = DEFAULT_DATA
+    out: str | None = None
+    max_steps: int = MAX_STEPS
+
+
 # --------------------------------------------------------------------------- checks before any work
 
 
