@@ -46,6 +46,21 @@ def trained(tmp_path, capsys):
     return data, ckpt
 
 
+
+def interrupt_rename_onto(monkeypatch, target) -> list:
+    """Make the first ``os.replace`` onto ``target`` raise KeyboardInterrupt: the moment the old
+    folder is aside and the new one not yet in. Returns a list that gets an item when it fired."""
+    real, fired = os.replace, []
+
+    def replace(src, dst):
+        if not fired and str(dst) == str(target):
+            fired.append(1)
+            raise KeyboardInterrupt
+        return real(src, dst)
+
+    monkeypatch.setattr(os, "replace", replace)
+    return fired
+
 def test_one_train_run_records_one_run_id_and_config_is_in_the_folder(trained):
     _, ckpt = trained
     ids = {json.loads((ckpt / g / "krr" / "model.json").read_text())["run_id"] for g in ("ok", "other")}
@@ -143,15 +158,7 @@ def test_rollout_output_interrupted_between_the_renames_keeps_the_earlier_output
     out = tmp_path / "r"
     out.mkdir()
     (out / "rollout.json").write_text("{}")
-    real, fired = os.replace, []
-
-    def replace(src, dst):
-        if not fired and str(dst) == str(out):
-            fired.append(1)
-            raise KeyboardInterrupt  # the earlier output is aside, the new one not yet in
-        return real(src, dst)
-
-    monkeypatch.setattr(os, "replace", replace)
+    fired = interrupt_rename_onto(monkeypatch, out)  # the earlier output is aside, the new one not yet in
     with pytest.raises(KeyboardInterrupt):
         with staged_output(out, "rollout.json") as tmp:
             (tmp / "rollout.json").write_text('{"new": 1}')
@@ -183,15 +190,7 @@ def test_an_interrupt_while_overwriting_a_dataset_leaves_the_old_one_whole(tmp_p
 
         monkeypatch.setattr(dataset_mod, "save_clip", save_clip)
     else:
-        real = os.replace
-
-        def replace(src, dst):
-            if not fired and str(dst) == str(root):
-                fired.append(1)
-                raise KeyboardInterrupt  # the old dataset is aside, the new one not yet in
-            return real(src, dst)
-
-        monkeypatch.setattr(os, "replace", replace)
+        fired = interrupt_rename_onto(monkeypatch, root)  # the old dataset is aside, the new one not yet in
     with pytest.raises(KeyboardInterrupt):
         save_dataset(_small_dataset(2, 2.0), root, overwrite=True)
     monkeypatch.undo()
