@@ -19,6 +19,7 @@ from __future__ import annotations
 import os
 import struct
 import threading
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -144,6 +145,7 @@ class Planes:
     def __init__(self, catalog: Catalog):
         self.catalog = catalog
         self._models: dict[str, object] = {}
+        self._gesture_planes: dict[str, _GesturePlane | None] = {}
         self._lock = threading.Lock()
 
     def _model(self, gesture: str):
@@ -176,17 +178,22 @@ class Planes:
             return {"model": None, "why": f"no trained model for {entry.label!r} under the served folders"}
         try:
             own = standardised(model, entry.clip)
-            others = [standardised(model, e.clip) for e in self.catalog.same_gesture(entry) if e is not entry]
+            plane = self._gesture_plane(entry.label, model) or _GesturePlane.fit(model, {entry.index: own})
         except SmashgError as exc:
             return {"model": None, "why": f"the model in {folder.name} does not fit this clip ({exc})"}
-        # the plane of the gesture's real clips (the same for every clip of the gesture, so two
-        # views compare); a clip's own frames only when there is no real clip to fit it on
-        pca, lo, hi = _plane_of(others + ([own] if entry.kind == "real" or not others else []))
-        grid, arrows = _field(model, pca, lo, hi)
+        others = [p for i, p in plane.real_paths.items() if i != entry.index]
         return {"model": f"{folder.parent.name}/{folder.name}", "gesture": entry.label,
-                "bounds": [lo.round(4).tolist(), hi.round(4).tolist()], "grid": grid.round(4).tolist(),
-                "arrows": arrows, "trajectory": _path(pca, own), "others": [_path(pca, z) for z in others[:12]],
-                "explained": [round(float(v), 3) for v in pca.explained_variance_ratio_]}
+                "bounds": plane.bounds, "grid": plane.grid, "arrows": plane.arrows,
+                "trajectory": _path(plane.pca, own), "others": others[:12], "explained": plane.explained}
+
+    def _gesture_plane(self, gesture: str, model) -> "_GesturePlane | None":
+        """The plane of a gesture's real clips and its model's field on it, made once per gesture
+        (the same for every clip of the gesture, so two views compare); None without real clips
+        (a clip is then drawn in the plane of its own frames)."""
+        if gesture not in self._gesture_planes:
+            real = {e.index: standardised(model, e.clip) for e in self.catalog.entries if e.kind == "real" and e.label == gesture}
+            self._gesture_planes[gesture] = _GesturePlane.fit(model, real) if real else None
+        return self._gesture_planes[gesture]
 
     def _sequence_plane(self, entry: Entry, segments: list[str]) -> dict:
         """A sequence: one plane for all its gestures (their real clips, in the first gesture's
@@ -223,6 +230,25 @@ class Planes:
                 "arrows": fields[0]["arrows"], "fields": fields, "frame_field": [index.get(g, -1) for g in segments],
                 "frame_label": segments,
                 "trajectory": _path(pca, own), "others": [], "explained": [round(float(v), 3) for v in pca.explained_variance_ratio_]}
+
+
+@dataclass
+class _GesturePlane:
+    """A PCA plane fitted on standardised clips, a model's field on its grid, and the clips' paths."""
+
+    pca: object
+    bounds: list
+    grid: list
+    arrows: list
+    explained: list
+    real_paths: dict
+
+    @classmethod
+    def fit(cls, model, states: dict) -> "_GesturePlane":
+        pca, lo, hi = _plane_of(list(states.values()))
+        grid, arrows = _field(model, pca, lo, hi)
+        return cls(pca, [lo.round(4).tolist(), hi.round(4).tolist()], grid.round(4).tolist(), arrows,
+                   [round(float(v), 3) for v in pca.explained_variance_ratio_], {i: _path(pca, z) for i, z in states.items()})
 
 
 def standardised(model, clip) -> np.ndarray:
