@@ -24,7 +24,7 @@ def atomic_write(path: str | os.PathLike, write: Callable[[str], object]) -> Pat
     os.close(fd)
     try:
         write(tmp)
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the file the usual mode
+        os.chmod(tmp, 0o666 & ~umask())  # mkstemp makes 0600; give the file the usual mode
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
@@ -52,7 +52,7 @@ def staged_folder(path: str | os.PathLike, replace: Iterable[str] | None = None)
     done = False
     try:
         yield tmp
-        os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes 0700; give the folder the usual mode
+        os.chmod(tmp, 0o777 & ~umask())  # mkdtemp makes 0700; give the folder the usual mode
         if path.exists():
             if not path.is_dir():
                 raise OSError(f"{path}: exists and is not a folder")
@@ -129,11 +129,7 @@ def command_line(module: str, argv=None) -> str:
 
 
 def umask() -> int:
-    """The process's file-mode creation mask (read without changing it)."""
-    return _umask()
-
-
-def _umask() -> int:
+    """The process's file-mode creation mask (read back at once, so it is left as it was)."""
     mask = os.umask(0)
     os.umask(mask)
     return mask

@@ -19,6 +19,7 @@ import cv2
 import numpy as np
 
 from ..errors import RenderError
+from ..fileio import umask
 
 _FRAME_NAME = re.compile(r"frame_\d+\.png")
 FRAME_PATTERN = "frame_{:05d}.png"
@@ -174,14 +175,14 @@ class VideoOutputs:
                        duration=max(20, round(1000 / self.fps)), loop=0, disposal=1)
             self._gif_frames = []
         done: dict[str, Path] = {}
-        mode = 0o666 & ~_umask()
+        mode = 0o666 & ~umask()
         for kind, dest in (("mp4", self.mp4), ("gif", self.gif)):
             if dest is not None:
                 os.chmod(self._tmp[kind], mode)
                 os.replace(self._tmp.pop(kind), dest)
                 done[kind] = dest
         if self.frames_dir is not None:
-            os.chmod(self._tmp["frames"], 0o777 & ~_umask())
+            os.chmod(self._tmp["frames"], 0o777 & ~umask())
             if self.frames_dir.exists():
                 shutil.rmtree(self.frames_dir)
             os.replace(self._tmp.pop("frames"), self.frames_dir)
@@ -224,8 +225,3 @@ class VideoOutputs:
             self.abort()
         return False
 
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
