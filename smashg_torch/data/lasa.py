@@ -206,15 +206,10 @@ def load_lasa(shapes: str | list[str] = "dev", every: int = 10, source: str | Pa
 
 
 # --- command line ---------------------------------------------------------------------------------
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):
-        from ..cli import fail
-
-        fail(f"{message} (see --help)")
-
-
 def parse_args(argv=None):
-    p = _Parser(prog="python -m smashg_torch.data.lasa", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    from ..cli import ArgumentParser  # usage errors are one 'error:' line, as in every command
+
+    p = ArgumentParser(prog="python -m smashg_torch.data.lasa", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", required=True, help="dataset folder to write (must not exist unless --overwrite)")
     p.add_argument("--shapes", default="dev",
                    help="dev (the 20 development shapes, default), heldout, all, or comma-separated names, case-sensitive "
