@@ -222,8 +222,16 @@ class _Connection:
     handler: asyncio.Task | None = None
     gone: bool = False
 
-    def abort(self) -> None:
-        """Drop the connection now: cancel its queued work, close the socket without flushing."""
+    def abort(self, code: str | None = None, message: str = "") -> None:
+        """Drop the connection now: cancel its queued work, close the socket without waiting for
+        the client. With ``code``, a closing ERROR frame naming why is handed to the socket first
+        (best effort, never awaited), so a client that is still reading learns the reason."""
+        if code is not None and not self.gone and not self.writer.is_closing():
+            payload = json.dumps({"error": message, "code": code}).encode("utf-8")
+            try:
+                self.writer.transport.write(pack(ERROR, 0, payload, FLAG_CLOSE))
+            except (ConnectionError, OSError, RuntimeError):
+                pass
         self.gone = True
         for task in list(self.tasks):
             task.cancel()
@@ -381,7 +389,8 @@ class PoseServer:
             self.stats["evicted"] += 1
             log.warning("%s: evicted (%s) to make room for %s", victim.peer, "idle" if victim.proven else "unauthenticated", peer)
             self._connections.discard(victim)
-            victim.abort()
+            victim.abort("evicted", f"dropped to make room for a new client ({full}): this connection was "
+                                    + ("idle" if victim.proven else "without a valid request or AUTH") + f" for {self.evict_after:g} s or more")
         self._connections.add(conn)
         log.info("%s: connected", peer)
         try:

@@ -211,6 +211,9 @@ def test_idle_connections_do_not_lock_out_a_good_client(server):
         assert time.monotonic() - t0 < 5
         health = server.pose_server.health()
         assert health["evicted"] >= 1 and health["refused"] >= 1 and health["clients"] <= 8
+        # the oldest idle socket was the one dropped, and it was told why before the close
+        msg_type, _, flags, body = read_message(held[0])
+        assert msg_type == ERROR and body["code"] == "evicted" and "without a valid request" in body["error"]
     finally:
         for s in held:
             s.close()
@@ -373,21 +376,28 @@ def test_good_clients_are_served_under_attack():
         results, errors, latencies = {}, [], []
 
         def good(k):
+            # A good client streams as a camera does: the next frame is sent before the last answer
+            # is read, so it is never idle on the server (an idle one may be evicted when the server
+            # is full: that rule is what frees room from the idle attackers).
             try:
-                for attempt in range(20):  # a refused connection (busy) is retried, like a real client would
+                give_up = time.monotonic() + 10
+                while True:  # a refused connection (busy) is retried, like a real client would
                     try:
                         c = RemoteHands(srv.server, token=token, timeout=15, max_in_flight=2)
                         break
                     except RemoteError as exc:
-                        if "busy" not in str(exc) and "too many" not in str(exc):
+                        if ("busy" not in str(exc) and "too many" not in str(exc)) or time.monotonic() > give_up:
                             raise
                         time.sleep(0.1)
                 with c:
-                    got = []
-                    for _ in range(5):
-                        t0 = time.monotonic()
-                        got.append(c.submit_encoded(PHOTO_BYTES).result(15))
-                        latencies.append(time.monotonic() - t0)
+                    got, sent = [], []
+                    for i in range(6):
+                        if i < 5:
+                            sent.append((time.monotonic(), c.submit_encoded(PHOTO_BYTES)))
+                        if i > 0:
+                            t0, future = sent[i - 1]
+                            got.append(future.result(15))
+                            latencies.append(time.monotonic() - t0)
                 results[k] = got
             except BaseException as exc:
                 errors.append(exc)
