@@ -59,8 +59,35 @@ from .node import MOTION_TOL, torch_threads
 #: the flow acts on at most this many principal directions of the training frames (around the
 #: end state); the rest of the state decays to the end state linearly. None: every dimension.
 SUBSPACE_DEFAULT = 4
-#: bounds of the data-driven initial decay rate (per frame)
-K_INIT_RANGE = (1e-3, 1.0)
+#: every decay rate is K = K_MIN + (K_MAX - K_MIN) sigmoid(raw): in [K_MIN, K_MAX] (per frame)
+#: for every parameter value (softplus underflowed to exactly 0 in float32 at raw <= -17)
+K_MIN, K_MAX = 1e-3, 1.0
+#: bounds of the data-driven initial decay rate (per frame), inside (K_MIN, K_MAX)
+K_INIT_RANGE = (2e-3, 0.9)
+#: the variance floor (standardised units squared) of the likelihood's per-feature residuals:
+#: 1% of a feature's spread, a fixed choice (not tuned), so a feature the gesture never moved
+#: in training cannot give an infinite density
+LIK_VAR_FLOOR = 1e-4
+
+
+def _stability_limit(coeffs) -> float:
+    """The smallest ``x > 0`` with ``|R(-x)| = 1`` for the stability polynomial
+    ``R(z) = sum c_k z^k`` (``|R(-x)| < 1`` on (0, x)): the nearest negative real root of
+    ``R - 1`` or ``R + 1`` other than 0."""
+    roots = []
+    for shift in (-1.0, 1.0):
+        c = np.array(coeffs[::-1], dtype=np.float64)
+        c[-1] += shift
+        roots += [-z.real for z in np.roots(c) if abs(z.imag) < 1e-9 and z.real < -1e-9]
+    return float(min(roots))
+
+
+#: stability polynomials ``R(z)`` of the fixed-step solvers on ``dy/dt = -k y`` (z = -delta k):
+#: one step multiplies ``y - y*`` by ``R(z)``; the latent flow is exactly this linear system
+STABILITY_POLY = {"euler": (1.0, 1.0), "midpoint": (1.0, 1.0, 0.5), "rk4": (1.0, 1.0, 0.5, 1 / 6, 1 / 24)}
+#: |R(-delta k)| < 1 exactly while delta k < this (euler, midpoint: 2; rk4: 2.785...; dopri5:
+#: the exact flow, no limit)
+STABILITY_LIMIT = {name: _stability_limit(c) for name, c in STABILITY_POLY.items()} | {"dopri5": float("inf")}
 
 
 def _is_int(v) -> bool:
@@ -71,8 +98,10 @@ def _is_num(v) -> bool:
     return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool)
 
 
-def _inv_softplus(k: np.ndarray) -> np.ndarray:
-    return k + np.log(-np.expm1(-k))
+def _rate_raw(k) -> np.ndarray:
+    """The raw parameter of a decay rate ``k`` in (K_MIN, K_MAX): the inverse of :meth:`EFlowField.rate`."""
+    p = (np.asarray(k, dtype=np.float64) - K_MIN) / (K_MAX - K_MIN)
+    return np.log(p) - np.log1p(-p)
 
 
 @register("eflow")
@@ -184,12 +213,15 @@ class EFlowDynamics(DynamicsModel):
             state[f"bs{j}"] = torch.zeros(nb, dtype=torch.float64)
             state[f"wt{j}"] = torch.zeros(self.hidden, nb, dtype=torch.float64)
             state[f"bt{j}"] = torch.zeros(nb, dtype=torch.float64)
+        k0 = float(np.clip(k0, *K_INIT_RANGE))
         state["moving"] = torch.as_tensor(idx, dtype=torch.long)
         state["x_star"] = torch.as_tensor(np.asarray(x_star, dtype=np.float64))
-        state["k_raw"] = torch.as_tensor(_inv_softplus(np.full(m, float(k0))), dtype=torch.float64)
+        state["k_raw"] = torch.as_tensor(_rate_raw(np.full(m, k0)), dtype=torch.float64)
+        state["kp_raw"] = torch.as_tensor(_rate_raw(np.full(1, k0)), dtype=torch.float64)
+        state["k_bounds"] = torch.tensor([K_MIN, K_MAX], dtype=torch.float64)
+        state["lik_var"] = torch.ones(len(x_star), dtype=torch.float64)
         if basis is not None:
             state["basis"] = torch.as_tensor(np.asarray(basis, dtype=np.float64))
-            state["kp_raw"] = torch.as_tensor(_inv_softplus(np.full(1, float(k0))), dtype=torch.float64)
         return EFlowField.from_state(state, self.scale)
 
     def fit(self, data: TrainData) -> "EFlowDynamics":
@@ -211,11 +243,14 @@ class EFlowDynamics(DynamicsModel):
         x_star = end_state(trajs)
         k0 = initial_rate(trajs)
         field = self.init_field(x_star, moving, k0, self.flow_basis(trajs, x_star, moving))
-        if field.m > 0:
-            field = field.to(dtype)
-            dm = _datamodule(trajs, data.val_trajectories, window, cfg, val_clips, dtype)
-            with torch_threads(1):
-                field = train_module(field, window_loss(self.velocity_weight), dm, cfg, name="eflow")
+        field = field.to(dtype)
+        dm = _datamodule(trajs, data.val_trajectories, window, cfg, val_clips, dtype)
+        with torch_threads(1):
+            field = train_module(field, window_loss(self.velocity_weight), dm, cfg, name="eflow")
+        field = field.double()
+        with torch.no_grad():  # the likelihood's per-feature residual variance on the training pairs
+            res = torch.as_tensor(data.Y) - field.next_frame(torch.as_tensor(data.X, dtype=torch.float64))
+            field.lik_var.copy_(torch.clamp((res * res).mean(dim=0), min=LIK_VAR_FLOOR))
         self._state = {k: (v.detach().cpu().numpy().copy() if v.dtype == torch.long
                            else v.detach().cpu().double().numpy().copy()) for k, v in field.state_dict().items()}
         self._field = None
@@ -240,6 +275,26 @@ class EFlowDynamics(DynamicsModel):
 
     f = DynamicsModel.cached_f
 
+    #: the guarantee is for first-order states: ``fit_models`` refuses ``state.order=2``
+    second_order = False
+
+    def log_likelihood(self, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+        """(N,) log density of the next states ``Y`` given ``X`` (standardised): a Gaussian
+        around the model's exact one-frame prediction with the per-feature residual variance of
+        its training pairs (floored at :data:`LIK_VAR_FLOOR`), summed over the features. A
+        gesture that moves where this one held still, or moves otherwise, scores low."""
+        if getattr(self, "_field", None) is None:
+            self._field = self.field()
+        with torch.no_grad():
+            X = torch.as_tensor(np.asarray(X, dtype=np.float64))
+            res = torch.as_tensor(np.asarray(Y, dtype=np.float64)) - self._field.next_frame(X)
+            var = self._field.lik_var
+            return (-0.5 * (res * res / var + torch.log(2 * np.pi * var))).sum(dim=1).numpy()
+
+    def max_delta(self, solver: str) -> float:
+        """The largest step (exclusive) ``solver`` is guaranteed stable at: see :data:`STABILITY_LIMIT`."""
+        return STABILITY_LIMIT[solver] / K_MAX
+
     # -- save / load ---------------------------------------------------------------------
     def params(self) -> dict:
         return {"layers": self.layers, "hidden": self.hidden, "scale": self.scale, "init_scale": self.init_scale,
@@ -254,9 +309,14 @@ class EFlowDynamics(DynamicsModel):
 
     def set_arrays(self, arrays: dict[str, np.ndarray]) -> None:
         arrays = {k: np.asarray(v) for k, v in arrays.items()}
-        for key in ("moving", "x_star", "k_raw"):
+        if "k_bounds" not in arrays:
+            raise SmashgError("eflow: this checkpoint was saved by an older eflow (softplus rates, unbounded); retrain it")
+        for key in ("moving", "x_star", "k_raw", "kp_raw", "lik_var"):
             if key not in arrays:
                 raise SmashgError(f"eflow: saved arrays lack {key!r}")
+        if not np.allclose(arrays["k_bounds"], [K_MIN, K_MAX]):
+            raise SmashgError(f"eflow: saved rate bounds {arrays['k_bounds'].tolist()} differ from this version's "
+                              f"[{K_MIN:g}, {K_MAX:g}]; retrain it")
         n = sum(1 for k in arrays if k.startswith("perm"))
         m = int(arrays["basis"].shape[1]) if "basis" in arrays else int(arrays["moving"].shape[0])
         if n not in (0, self.layers) or (n == 0 and m >= 2):
@@ -292,7 +352,8 @@ def end_state(trajs: list[np.ndarray]) -> np.ndarray:
 
 def initial_rate(trajs: list[np.ndarray]) -> float:
     """The initial decay rate per frame: the latent distance to the end falls to 1% over a
-    clip of the mean length (so rollouts do reach the end within a clip's time)."""
+    clip of the mean length (so rollouts do reach the end within a clip's time); inside
+    :data:`K_INIT_RANGE`."""
     mean_len = float(np.mean([np.isfinite(t).all(axis=1).sum() for t in trajs]))
     return float(np.clip(np.log(100.0) / max(mean_len - 1, 1.0), *K_INIT_RANGE))
 
@@ -337,7 +398,10 @@ class EFlowField(VectorField):
         self.has_basis = r is not None
         if self.has_basis:
             self.register_buffer("basis", torch.zeros(m, self.r, dtype=torch.float64))
-            self.kp_raw = nn.Parameter(torch.zeros(1, dtype=torch.float64))
+        self.kp_raw = nn.Parameter(torch.zeros(1, dtype=torch.float64))
+        self.register_buffer("k_bounds", torch.tensor([K_MIN, K_MAX], dtype=torch.float64))
+        #: per-feature residual variance of the training pairs (the likelihood's)
+        self.register_buffer("lik_var", torch.ones(dim, dtype=torch.float64))
         for j, (na, nb) in enumerate(sizes):
             self.register_buffer(f"perm{j}", torch.zeros(na + nb, dtype=torch.long))
             self.register_buffer(f"inv{j}", torch.zeros(na + nb, dtype=torch.long), persistent=False)
@@ -349,8 +413,8 @@ class EFlowField(VectorField):
             self.register_parameter(f"bt{j}", nn.Parameter(torch.zeros(nb, dtype=torch.float64)))
         self.na = [na for na, _ in sizes]
         self.register_buffer("moving", torch.zeros(m, dtype=torch.long))
-        # where each output dimension reads from [f_moving, 0]: index m is the zero column
-        self.register_buffer("out_idx", torch.full((dim,), m, dtype=torch.long), persistent=False)
+        # where each output dimension reads from [moving part (m), every dimension (dim)]
+        self.register_buffer("out_idx", torch.arange(dim, dtype=torch.long) + m, persistent=False)
         self.register_buffer("x_star", torch.zeros(dim, dtype=torch.float64))
         self.k_raw = nn.Parameter(torch.zeros(self.r, dtype=torch.float64))
 
@@ -374,20 +438,23 @@ class EFlowField(VectorField):
         with torch.no_grad():
             for j in range(self.n_layers):
                 getattr(self, f"inv{j}").copy_(torch.argsort(getattr(self, f"perm{j}")))
-            self.out_idx.fill_(self.m)
+            self.out_idx.copy_(torch.arange(self.dim) + self.m)
             self.out_idx[self.moving] = torch.arange(self.m)
 
-    @staticmethod
-    def _softplus(r):
-        """softplus, written out: onnxruntime has no float64 Softplus kernel."""
-        return 0.5 * (r + r.abs()) + torch.log(1 + torch.exp(-r.abs()))
+    def rate(self, raw):
+        """``K_MIN + (K_MAX - K_MIN) sigmoid(raw)``, written out (exp and a division: every ONNX
+        runtime has them in float64): in [K_MIN, K_MAX] for every raw value, +-inf included."""
+        lo, hi = self.k_bounds[:1], self.k_bounds[1:]  # slices, not 0-d: the ONNX exporter folds those in float32
+        return lo + (hi - lo) / (1 + torch.exp(-raw))
 
     def K(self) -> torch.Tensor:
-        return self._softplus(self.k_raw)
+        """The latent decay rates of the flow's directions, (r,)."""
+        return self.rate(self.k_raw)
 
     def K_perp(self) -> torch.Tensor:
-        """The decay rate of the state outside the flow's subspace (with a basis)."""
-        return self._softplus(self.kp_raw)
+        """The decay rate of the rest of the state: the moving dimensions outside the flow's
+        subspace (with a basis) and the dimensions that never moved in training."""
+        return self.rate(self.kp_raw)
 
     # one coupling layer ------------------------------------------------------------------
     def _heads(self, j, xa):
@@ -458,11 +525,12 @@ class EFlowField(VectorField):
             v = self.layer_jinv(j, xs[j], v)
         return v
 
-    def _flow_predict(self, x0, x_star, times):
+    def _flow_path(self, x0, x_star, factors):
+        """The flow's states ``phi^{-1}(y* + factors * (phi(x0) - y*))`` in its own coordinates:
+        x0 (B, r), factors (k, r) -> (B, k, r)."""
         y_star = self.phi(x_star)
         y0 = self.phi(x0)
-        decay = torch.exp(-times[:, None] * self.K())  # (k, r)
-        return self.phi_inverse(y_star + decay * (y0 - y_star)[:, None, :])
+        return self.phi_inverse(y_star + factors * (y0 - y_star)[:, None, :])
 
     def f_moving(self, x):
         """The field on the moving dimensions, x: (B, m). With a basis ``U`` (m, r): the flow
@@ -475,21 +543,114 @@ class EFlowField(VectorField):
         w = c - u @ self.basis.T
         return self._flow_f(u, torch.zeros_like(u[0])) @ self.basis.T - self.K_perp() * w
 
-    def predict(self, x0, times):
-        """The exact flow: states at ``times`` (k,) from ``x0`` (B, m) -> (B, k, m)."""
+    def path_moving(self, x0, flow_factors, perp_factors):
+        """States of the moving dimensions from ``x0`` (B, m) when the latent distance to the
+        end is multiplied by ``flow_factors`` (k, r) and the rest's by ``perp_factors`` (k, 1)
+        -> (B, k, m): ``exp(-K t)`` gives the exact flow at times t, a solver's stability
+        polynomial ``R(-delta K)^n`` its n-th step (the latent system is linear)."""
         if not self.has_basis:
-            return self._flow_predict(x0, self.x_star_moving(), times)
+            return self._flow_path(x0, self.x_star_moving(), flow_factors)
         c0 = x0 - self.x_star_moving()
         u0 = c0 @ self.basis
         w0 = c0 - u0 @ self.basis.T
-        u = self._flow_predict(u0, torch.zeros_like(u0[0]), times)  # (B, k, r)
-        w = torch.exp(-times[:, None] * self.K_perp())[None] * w0[:, None, :]  # (B, k, m)
-        return self.x_star_moving() + u @ self.basis.T + w
+        u = self._flow_path(u0, torch.zeros_like(u0[0]), flow_factors)  # (B, k, r)
+        return self.x_star_moving() + u @ self.basis.T + perp_factors[None] * w0[:, None, :]
+
+    def predict(self, x0, times):
+        """The exact flow: states at ``times`` (k,) from ``x0`` (B, m) -> (B, k, m)."""
+        return self.path_moving(x0, torch.exp(-times[:, None] * self.K()), torch.exp(-times[:, None] * self.K_perp()))
+
+    def _full(self, moving_part, rest):
+        """Every dimension from the moving ones' values (..., m) and the rest's (..., dim)."""
+        if self.all_moving:
+            return moving_part
+        return torch.cat([moving_part, rest], dim=-1)[..., self.out_idx]
 
     def f(self, z: torch.Tensor) -> torch.Tensor:
-        if self.all_moving:
-            return self.f_moving(z)
+        """The flow's field on the moving dimensions; ``-K_perp (z - x*)`` on the others (so
+        ``x*`` is the only equilibrium and every dimension converges)."""
+        rest = -self.K_perp() * (z - self.x_star)
         if self.m == 0:
-            return torch.zeros_like(z)
-        fm = self.f_moving(z[:, self.moving])
-        return torch.cat([fm, torch.zeros_like(z[:, :1])], dim=1)[:, self.out_idx]
+            return rest
+        return self._full(self.f_moving(z if self.all_moving else z[:, self.moving]), rest)
+
+    def path(self, z0, flow_factors, perp_factors):
+        """Every dimension's states (B, k, dim), as :meth:`path_moving` for the moving ones, the
+        others' distance to ``x*`` multiplied by ``perp_factors`` (k, 1)."""
+        rest = self.x_star + perp_factors[None] * (z0 - self.x_star)[:, None, :]
+        if self.m == 0:
+            return rest
+        moving = self.path_moving(z0 if self.all_moving else z0[:, self.moving], flow_factors, perp_factors)
+        return self._full(moving, rest)
+
+    def next_frame(self, z):
+        """The exact flow one frame on: (B, dim) -> (B, dim)."""
+        one = torch.ones(1, dtype=z.dtype, device=z.device)
+        return self.path(z, torch.exp(-one[:, None] * self.K()), torch.exp(-one[:, None] * self.K_perp()))[:, 0]
+
+    # the solvers, exactly, in the latent coordinates ---------------------------------------
+    def factors(self, rates, steps: int, delta: float, solver: str):
+        """(steps + 1, n) the factor ``R(-delta k)^n`` by which ``solver``'s n-th step has
+        multiplied a latent distance decaying at the rates ``k`` (n,): ``exp(-n delta k)`` for
+        dopri5 (the exact flow)."""
+        n = torch.arange(steps + 1, dtype=rates.dtype, device=rates.device)[:, None]
+        z = -delta * rates
+        if solver == "dopri5":
+            return torch.exp(n * z)
+        R = torch.zeros_like(z)
+        for c in reversed(STABILITY_POLY[solver]):
+            R = R * z + c
+        return torch.sign(R) ** n * torch.abs(R) ** n
+
+    def max_delta(self, solver: str) -> float:
+        return STABILITY_LIMIT[solver] / float(self.k_bounds[1])
+
+    def solve(self, z0, steps: int, delta: float, solver: str):
+        """``solver`` with ``steps`` steps of length ``delta`` from ``z0`` (B, dim), applied in
+        the latent coordinates ``y = phi(x)`` where the field is linear: the n-th step is
+        ``phi^{-1}(y* + R(-delta K)^n (phi(x0) - y*))`` (and ``R(-delta K_perp)^n`` for the
+        rest), with ``R`` the solver's stability polynomial (dopri5: the exact flow). Below
+        :meth:`max_delta` every factor is below 1 in size, so every step is closer to the end in
+        the latent space, for every start and every parameter value. -> (B, steps + 1, dim)."""
+        return self.path(z0, self.factors(self.K(), steps, delta, solver), self.factors(self.K_perp(), steps, delta, solver))
+
+    # the transient bound -------------------------------------------------------------------
+    def transient_bound(self, rho: float) -> float:
+        """An upper bound on ``|x(t) - x*|`` (Euclidean, every dimension, every t >= 0) for any
+        start with ``|x0 - x*| <= rho``, for the exact flow and for every solver below
+        :meth:`max_delta`. Each coupling layer changes a coordinate of its transformed half
+        by at most ``|x_b e^s + t| <= e^scale |x_b| + T`` (``T``: the bound of ``|t|``, from
+        ``|tanh| <= 1``), and its inverse by ``e^scale (|y_b| + T)``; following those through the
+        layers coordinate by coordinate bounds the latent start's distance to ``y*``, which never
+        grows (every factor is at most 1 in size), and then the way back. The rest of the state
+        only decays. A bound, not an estimate: the real transient is usually far smaller."""
+        with torch.no_grad():
+            r = self.r
+            if self.has_basis or self.m == 0:
+                end = torch.zeros(r, dtype=torch.float64)
+            else:
+                end = self.x_star_moving().double()
+            if r == 0 or self.m == 0:
+                return float(rho)
+            es = float(np.exp(self.scale))
+            tb = [(getattr(self, f"wt{j}").abs().sum(dim=0) + getattr(self, f"bt{j}").abs()).double()
+                  for j in range(self.n_layers)]
+
+            def fwd(bound):  # |phi(v)_i| <= fwd(|v_i| bound)
+                b = bound.clone()
+                for j in range(self.n_layers):
+                    idx = getattr(self, f"perm{j}")[self.na[j]:]
+                    b[idx] = es * b[idx] + tb[j]
+                return b
+
+            def back(bound):  # |phi^{-1}(y)_i| <= back(|y_i| bound)
+                b = bound.clone()
+                for j in reversed(range(self.n_layers)):
+                    idx = getattr(self, f"perm{j}")[self.na[j]:]
+                    b[idx] = es * (b[idx] + tb[j])
+                return b
+
+            y_end = fwd(end.abs())  # |y*_i|
+            y_gap = fwd(end.abs() + rho) + y_end  # |y0_i - y*_i|, never grows
+            v_max = back(y_end + y_gap) + end.abs()  # |v(t)_i - v*_i|
+            return float(torch.sqrt((v_max * v_max).sum() + rho * rho))

@@ -31,6 +31,16 @@ class VectorField(nn.Module):
     def forward(self, t: torch.Tensor, z: torch.Tensor) -> torch.Tensor:  # noqa: ARG002
         return self.f(z)
 
+    def max_delta(self, solver: str) -> float:  # noqa: ARG002
+        """The step length (exclusive) below which ``solver`` is guaranteed stable on this
+        field; :func:`integrate` refuses longer steps. No bound by default."""
+        return float("inf")
+
+    def solve(self, z0: torch.Tensor, steps: int, delta: float, solver: str) -> torch.Tensor | None:  # noqa: ARG002
+        """A field's own way to apply ``solver`` (B, steps + 1, D), e.g. exactly in coordinates
+        where it is linear; None (the default): torchdiffeq integrates :meth:`f`."""
+        return None
+
 
 def integrate(
     field: VectorField,
@@ -63,6 +73,13 @@ def integrate(
         z0 = z0[None]
     if z0.shape[-1] != field.dim:
         raise SmashgError(f"start states have D={z0.shape[-1]} but the model expects D={field.dim}")
+    limit = field.max_delta(solver) if isinstance(field, VectorField) else float("inf")
+    if delta >= limit:
+        raise SmashgError(f"delta {delta:g} is outside the model's guaranteed range for {solver}: "
+                          f"delta < {limit:.4g} (the step at which {solver} stops converging on its fastest rate)")
+    own = field.solve(z0, steps, float(delta), solver) if isinstance(field, VectorField) else None
+    if own is not None:
+        return own
     t = torch.arange(steps + 1, dtype=dtype, device=device) * delta
     if solver in FIXED_SOLVERS:
         out = odeint(field, z0, t, method=solver, options={"step_size": delta})
@@ -89,3 +106,13 @@ class MaskedField(VectorField):
 
     def f(self, z: torch.Tensor) -> torch.Tensor:
         return self.inner.f(z) * self.free_mask.to(z.dtype)
+
+    def max_delta(self, solver: str) -> float:
+        return self.inner.max_delta(solver) if isinstance(self.inner, VectorField) else float("inf")
+
+    def solve(self, z0, steps, delta, solver):
+        out = self.inner.solve(z0, steps, delta, solver) if isinstance(self.inner, VectorField) else None
+        if out is None:
+            return None
+        mask = self.free_mask.to(z0.dtype)
+        return out * mask + z0[:, None, :] * (1 - mask)  # the fixed features stay where they start

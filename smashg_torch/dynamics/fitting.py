@@ -84,6 +84,9 @@ def fit_models(
     from .second_order import check_order, next_velocity_pairs, order_states, velocity_target as resolve_target
 
     order = check_order(order)
+    if order == 2 and not getattr(model_class(model_name), "second_order", True):
+        raise ConfigError(f"model {model_name!r} does not learn second-order states (state.order=2): its convergence "
+                          f"guarantee is proved for first-order states only; use state.order=1, or krr, rff, gp or node")
     target = resolve_target(velocity_target, getattr(new_dynamics(model_name, model_params), "solver", "euler")) \
         if order == 2 else "rate"
     st = standardizer_settings(standardizer)

@@ -121,11 +121,19 @@ class _FieldGraph(nn.Module):
 
 
 class _RolloutGraph(nn.Module):
-    def __init__(self, field, dts, solver):
+    """The unrolled solver steps; a field with its own exact solver (``VectorField.solve``, e.g.
+    eflow's latent-linear steps) is traced through that instead, as ``integrate`` runs it."""
+
+    def __init__(self, field, dts, solver, delta=None):
         super().__init__()
         self.field, self.dts, self.solver = field, [float(d) for d in dts], solver
+        self.delta = float(delta) if delta is not None else None
 
     def forward(self, z0):
+        solve = getattr(self.field, "solve", None)
+        own = solve(z0, len(self.dts), self.delta, self.solver) if callable(solve) and self.delta is not None else None
+        if own is not None:
+            return own
         z, out = z0, [z0]
         for dt in self.dts:
             z = z + solver_increment(self.field.f, z, dt, self.solver)
@@ -193,7 +201,10 @@ def export_rollout(field, path, steps: int = 30, delta: float = 1.0, solver: str
     into one graph; equals :func:`~smashg_torch.dynamics.integrate` with the same arguments."""
     _check_rollout_args(steps, delta, solver)
     module, dim, name = _prepare(field, dtype)
-    graph = _RolloutGraph(module, step_sizes(steps, delta, name), solver)
+    limit = module.max_delta(solver) if callable(getattr(module, "max_delta", None)) else float("inf")
+    if delta >= limit:
+        raise SmashgError(f"delta {delta:g} is outside the model's guaranteed range for {solver}: delta < {limit:.4g}")
+    graph = _RolloutGraph(module, step_sizes(steps, delta, name), solver, delta)
     return _export(graph, path, _example(dim, name, example_batch), "rollout", dim, name, opset,
                    {"steps": int(steps), "delta": float(delta), "solver": solver})
 
@@ -275,7 +286,10 @@ class OnnxField:
 def onnx_rollout(session, z0, steps: int = 30, delta: float = 1.0, solver: str = "euler") -> np.ndarray:
     """Integrate an exported field from ``z0`` (N, D) on ``t = 0, delta, ..., steps * delta``
     in numpy -> (N, steps + 1, D), ``z0`` first, in the graph's dtype. The same fixed steps
-    :func:`~smashg_torch.dynamics.integrate` takes, so the results agree to rounding.
+    :func:`~smashg_torch.dynamics.integrate` takes, so the results agree to rounding -- except
+    for a field that solves itself (``VectorField.solve``: eflow steps exactly in its latent
+    coordinates, where its guarantee holds): a field graph holds only ``f``, so these are the
+    plain steps on ``f``; export a rollout graph (``--rollout-steps``) for the model's own.
     ``session``: an :class:`OnnxField`, an InferenceSession or a path to the file."""
     _check_rollout_args(steps, delta, solver)
     field = session if isinstance(session, OnnxField) else OnnxField(session)

@@ -171,17 +171,37 @@ def test_onnx_round_trip(fitted, tmp_path):
     assert path.is_file() and side.is_file() and dev < 1e-9
     z0 = np.stack([t[0] for t in trajs])
     got = ex.onnx_rollout(ex.OnnxField(path), z0, steps=T, delta=1.0, solver="rk4")
+    # a field graph holds only f: its numpy rollout is the plain RK4 on f ...
+    from torchdiffeq import odeint
+    with torch.no_grad():
+        plain = odeint(model.field(), torch.as_tensor(z0), torch.arange(T + 1.0, dtype=torch.float64), method="rk4",
+                       options={"step_size": 1.0}).transpose(0, 1).numpy()
+    np.testing.assert_allclose(got, plain, rtol=1e-9, atol=1e-10)
+    # ... and the rollout graph is the model's own (latent) steps, as integrate takes them
+    rpath, _, rdev = ex.export_checkpoint(folder, rollout_steps=T, delta=1.0, solver="rk4")
+    assert rdev < 1e-9
     ref = integrate(model.field(), z0, steps=T, solver="rk4").numpy()
-    np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-10)
+    np.testing.assert_allclose(ex.OnnxField(rpath).run(z0), ref, rtol=1e-9, atol=1e-10)
+    assert np.abs(plain - ref).max() < 0.05  # two integrators of one field, both near the exact flow
+    with pytest.raises(SmashgError, match="guaranteed range"):
+        ex.export_checkpoint(folder, rollout_steps=5, delta=2.0, solver="euler")
 
 
 def test_one_moving_dimension_and_none(rng):
     # one moving dimension: no coupling possible, phi = identity (linear decay to x*)
     clip = np.column_stack([np.exp(-0.1 * np.arange(15)), np.zeros(15)])
     dyn = EFlowDynamics(epochs=2).fit(TrainData.from_trajectories([clip, clip + 0.01, clip - 0.01]))
-    assert dyn.field().n_layers == 0 and np.all(dyn.f(rng.normal(size=(4, 2)))[:, 1] == 0)
+    field = dyn.field()
+    z = rng.normal(size=(4, 2))
+    # the dimension that never moved is pulled to x* (not held: x* is then the only equilibrium)
+    kp = float(field.K_perp())
+    assert field.n_layers == 0 and np.allclose(dyn.f(z)[:, 1], -kp * (z[:, 1] - field.x_star[1].item()))
+    assert np.abs(dyn.f(field.x_star.numpy()[None])).max() < 1e-12
     still = EFlowDynamics(epochs=2).fit(TrainData.from_trajectories([np.ones((6, 3))] * 3))
-    assert np.all(still.f(rng.normal(size=(4, 3))) == 0)
+    sf = still.field()
+    assert np.allclose(still.f(z3 := rng.normal(size=(4, 3))), -float(sf.K_perp()) * (z3 - 1.0))
+    end = integrate(sf, z3, steps=3000, delta=1.0, solver="euler")[:, -1].numpy()
+    assert np.abs(end - 1.0).max() < 1e-3  # nothing moved in training, yet every start settles at x*
 
 
 @pytest.mark.parametrize("kw,msg", [({"layers": 0}, "layers"), ({"hidden": 2.5}, "hidden"), ({"scale": 0}, "scale"),
