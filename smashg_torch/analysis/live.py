@@ -7,11 +7,20 @@ the decision and when it came; :func:`run_live` puts a pose backend and the stre
 
 The recogniser (:class:`LiveRecogniser`):
 
-- the **onset** is the first frame whose hand is more than ``onset_mm`` away from its resting
-  pose (mean per-joint distance, millimetres, of the wrist-centred keypoints to the mean of
-  the last ``rest`` resting frames -- a distance from a reference, not a frame-to-frame
-  speed, which the estimator's jitter swamps); before it the hand is resting (every gesture
-  starts from the same fist) and nothing is scored;
+- the **onset** is the first of ``confirm`` frames in a row whose hand is more than
+  ``onset_mm`` away from its resting pose: the mean per-joint distance, millimetres, of the
+  keypoints to a fixed *reference* pose, both centred on their centroid (where the hand is
+  does not count, only its pose and orientation) -- a distance from a reference, not a
+  frame-to-frame speed, so a smooth or a slow gesture reaches it as surely as a quick one, and
+  the estimator's jitter (a frame at a time) does not. Before it the hand is resting (every
+  gesture starts from the same fist) and nothing is scored. The reference is the mean of the
+  first ``rest`` resting frames after a hand appears (after ``rest_frames`` frames without
+  one) or after re-arming, and is then held fixed; it is moved only when the hand has stayed
+  still at another place for ``settle`` frames (the two halves of those frames' means less
+  than ``still_mm`` apart, net of the jitter within them), to the mean of the later half --
+  so a resting hand that drifts or is put down elsewhere is not a gesture. A gesture moving
+  faster than about ``still_mm / (settle / 2)`` mm a frame at its peak (0.3 by default; the
+  built-in clips' slowest peak is 1.8) is never taken for such a drift;
 - the **scores** are the batch recogniser's (:func:`smashg_torch.analysis.recognition.one_step_score`:
   each gesture model's mean squared one-step residual, standardised units) over the last
   ``window`` frames from the resting frames before the onset on;
@@ -59,14 +68,21 @@ class LiveSettings:
     confidence: float = 0.9  # least confidence for a decision
     hold: int = 2  # frames in a row with the same confident best
     onset_mm: float = 15.0  # distance from the resting pose (mm) that starts a gesture
-    rest: int = 3  # resting frames kept as the reference pose (and scored before the onset)
-    rest_frames: int = 6  # still frames after a decision before the next gesture
+    rest: int = 3  # resting frames averaged into the reference pose (and scored before the onset)
+    confirm: int = 2  # frames in a row beyond onset_mm that make an onset (the first of them is the onset)
+    settle: int = 20  # frames a resting hand must stay still at another place to become the reference there
+    still_mm: float = 3.0  # the most a hand may move (mm, between the halves of `settle` frames) and be still
+    rest_frames: int = 6  # still frames after a decision before the next gesture; frames without a hand that forget the reference
     model_fps: float = 15.0
 
     def check(self) -> "LiveSettings":
-        for name in ("window", "min_frames", "hold", "rest", "rest_frames"):
+        for name in ("window", "min_frames", "hold", "rest", "rest_frames", "confirm"):
             if int(getattr(self, name)) < 1:
                 raise SmashgError(f"live setting {name} must be at least 1, got {getattr(self, name)}")
+        if int(self.settle) < 4:
+            raise SmashgError(f"live setting settle must be at least 4 frames (two halves of 2), got {self.settle}")
+        if not self.still_mm > 0:
+            raise SmashgError(f"live setting still_mm must be positive, got {self.still_mm}")
         if self.window < 3:
             raise SmashgError(f"the sliding window needs at least 3 frames, got {self.window}")
         if not 0.5 <= self.confidence < 1.0:
@@ -93,7 +109,27 @@ class LiveUpdate:
 
 
 def _centred_mm(kp: np.ndarray) -> np.ndarray:
-    return 1000.0 * (kp - kp[..., :1, :])
+    """The keypoints less their centroid, mm: the hand's pose, wherever it is. (Less the wrist
+    alone, every joint would carry the wrist's jitter: on a still hand with the generator's
+    largest jitter, 552 of 9000 frames are then 15 mm from a 3-frame reference; centred, none.)"""
+    return 1000.0 * (kp - kp.mean(axis=-2, keepdims=True))
+
+
+def _distance_mm(a: np.ndarray, b: np.ndarray) -> float:
+    """Mean per-joint distance of two centred poses (mm)."""
+    return float(np.linalg.norm(a - b, axis=-1).mean())
+
+
+def drift_mm(poses: np.ndarray) -> float:
+    """How far a hand moved over ``poses`` (n, 21, 3) centred mm: the mean per-joint
+    distance between the means of the first and the last half, net of the jitter (the
+    distance's expected square less the halves' within-variance, so a still noisy hand gives
+    about 0 however noisy; a clean hand moving v mm a frame gives about v * n / 2)."""
+    h = len(poses) // 2
+    a, b = poses[:h], poses[-h:]
+    d2 = ((b.mean(axis=0) - a.mean(axis=0)) ** 2).sum(axis=-1)
+    var = 0.5 * (a.var(axis=0, ddof=1) + b.var(axis=0, ddof=1)).sum(axis=-1)
+    return float(np.sqrt(np.maximum(d2 - 2.0 * var / h, 0.0)).mean())
 
 
 def pair_residuals(model: GestureModel, clip: Clip) -> np.ndarray:
@@ -136,13 +172,57 @@ class LiveRecogniser:
     def reset(self) -> None:
         """Forget the current gesture (the decisions made so far are kept)."""
         self._frames: list[np.ndarray] = []  # keypoints from the resting frames on (NaN: no hand)
-        self._rest: list[np.ndarray] = []  # the latest resting hands
+        self._since = 0  # frames from the onset on
         self.onset: int | None = None
         self.decided: str | None = None
         self.decision_frame: int | None = None
         self._streak: tuple[str | None, int] = (None, 0)
         self._still = 0
         self._settled: np.ndarray | None = None
+        self._forget_rest()
+
+    def _forget_rest(self) -> None:
+        self.reference: np.ndarray | None = None  # the resting pose (21, 3), centred mm
+        self._ref_count = 0  # resting frames averaged into it (it is fixed from `rest` on)
+        self._rest: list[np.ndarray] = []  # the latest resting hands (scored before the onset)
+        self._calm: list[np.ndarray] = []  # the latest `settle` resting poses (centred mm)
+        self._beyond: list[tuple[int, np.ndarray]] = []  # frames since the first one beyond onset_mm
+        self._missing = 0
+
+    def _resting(self, frame: int, hand: bool, kp: np.ndarray) -> float:
+        """Before the onset: the hand's distance from the reference (NaN without one); sets
+        ``onset`` when ``confirm`` hand frames in a row are beyond ``onset_mm``."""
+        s = self.settings
+        if not hand:
+            self._missing += 1
+            if self._missing >= s.rest_frames:  # the hand has gone: the next one has its own resting pose
+                self._forget_rest()
+            elif self._beyond:
+                self._beyond.append((frame, kp))
+            return float("nan")
+        self._missing = 0
+        pose = _centred_mm(kp)
+        moved = _distance_mm(pose, self.reference) if self.reference is not None else float("nan")
+        if moved > s.onset_mm:
+            self._beyond.append((frame, kp))
+            if sum(np.isfinite(k).all() for _, k in self._beyond) >= s.confirm:
+                self.onset = self._beyond[0][0]
+                self._frames = list(self._rest) + [k for _, k in self._beyond]
+                self._since = len(self._beyond)
+                self._beyond = []
+            return moved
+        self._beyond = []
+        self._rest = (self._rest + [kp])[-s.rest:]
+        if self._ref_count < s.rest:  # the reference is being established
+            self._ref_count += 1
+            self.reference = pose if self.reference is None else self.reference + (pose - self.reference) / self._ref_count
+        self._calm = (self._calm + [pose])[-s.settle:]
+        if len(self._calm) == s.settle and drift_mm(np.stack(self._calm)) <= s.still_mm:
+            # still for `settle` frames: that is where the hand rests now
+            self.reference = np.mean(self._calm[-(s.settle // 2):], axis=0)
+            self._ref_count = s.rest
+            self._calm = []
+        return moved
 
     def _window_clip(self) -> Clip:
         kp = np.stack(self._frames[-self.settings.window:])
@@ -155,18 +235,12 @@ class LiveRecogniser:
         kp = np.asarray(keypoints, dtype=np.float64) if hand else np.full((21, 3), np.nan)
         moved = float("nan")
         if self.onset is None:
-            if hand and self._rest:
-                ref = np.mean([_centred_mm(r) for r in self._rest], axis=0)
-                moved = float(np.linalg.norm(_centred_mm(kp) - ref, axis=-1).mean())
-            if moved > s.onset_mm:
-                self.onset = frame
-                self._frames = list(self._rest) + [kp]
-            elif hand:
-                self._rest = (self._rest + [kp])[-s.rest:]
+            moved = self._resting(frame, hand, kp)
             if self.onset is None:
                 return LiveUpdate(frame, hand, moved, None, None, 0.0)
         else:
             self._frames.append(kp)
+            self._since += 1
             if len(self._frames) > 4 * s.window:
                 del self._frames[: -s.window]
         clip = self._window_clip()
@@ -182,7 +256,7 @@ class LiveRecogniser:
             sure = best is not None and conf >= s.confidence
             count = (count + 1 if best == name else 1) if sure else 0
             self._streak = (best, count)
-            if sure and count >= s.hold and len(self._frames) - len(self._rest) >= s.min_frames:
+            if sure and count >= s.hold and self._since >= s.min_frames:
                 self.decided, self.decision_frame, new = best, frame, True
                 self.decisions.append((best, self.onset, frame))
         elif hand:  # decided: the next gesture may start once the hand has settled
@@ -194,7 +268,7 @@ class LiveRecogniser:
             if self._still >= s.rest_frames:
                 update = LiveUpdate(frame, hand, moved, self.onset, best, conf, scores, self.decided, self.decision_frame)
                 self.reset()
-                self._rest = [kp]
+                self._resting(frame, True, kp)  # the first frame of the new resting pose
                 return update
         return LiveUpdate(frame, hand, moved, self.onset, best, conf, scores, self.decided, self.decision_frame, new)
 

@@ -158,3 +158,44 @@ def test_run_live_maps_the_keypoints_through_a_skeleton_adapter(builtin_models, 
     mapped = run_live(video, _ReplayEstimator(other), models, realtime=False, adapter=adapter)
     assert mapped.decisions and mapped.decisions[0][0] == "call_me"
     assert [d[0] for d in plain.decisions] != [d[0] for d in mapped.decisions]
+
+
+def _stretch(kp: np.ndarray, factor: int) -> np.ndarray:
+    """The clip ``factor`` times slower: linear interpolation between its frames."""
+    t = np.linspace(0, len(kp) - 1, factor * (len(kp) - 1) + 1)
+    i = np.minimum(np.floor(t).astype(int), len(kp) - 2)
+    w = (t - i)[:, None, None]
+    return (1 - w) * kp[i] + w * kp[i + 1]
+
+
+@pytest.mark.parametrize("slow", [1, 4])
+def test_the_onset_is_a_distance_from_rest_so_smooth_and_slow_gestures_reach_it(builtin_models, slow):
+    """Noise-free keypoints (as a smoothing estimator gives) and a gesture 4x slower than any
+    built-in clip still reach the onset: the distance is to the resting pose, not to the last
+    few frames (a 2-frame speed test that a smooth or slow hand never passes)."""
+    ds, models = builtin_models
+    held = [c for c in ds.clips if c.name.endswith("4")]
+    assert len(held) == 6
+    for clip in held:
+        kp = _stretch(clip.extra["keypoints_clean"], slow)
+        rec = LiveRecogniser(models)
+        updates = [rec.update(t, kp[t]) for t in range(len(kp))]
+        assert rec.onset is not None or rec.decisions, f"{clip.name} x{slow}: never left the resting pose"
+        onset = rec.decisions[0][1] if rec.decisions else rec.onset
+        # the onset is where the hand is first onset_mm from its start, not long after
+        dist = np.array([u.moved_mm for u in updates[:onset + 1]])
+        assert dist[onset] > rec.settings.onset_mm and onset < 0.8 * len(kp), clip.name
+
+
+def test_a_still_noisy_hand_and_a_slowly_drifting_rest_start_nothing(builtin_models):
+    ds, models = builtin_models
+    fist = ds.clips[0].extra["keypoints_clean"][0]
+    rng = np.random.default_rng(3)
+    rec = LiveRecogniser(models)
+    centre = fist.mean(axis=0)
+    for t in range(300):  # jitter of 3 mm per joint; the hand wanders 0.5 m and turns 40 degrees
+        a = np.deg2rad(40.0 * t / 300)
+        turn = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+        kp = (fist - centre) @ turn.T + centre + rng.normal(0, 0.003, fist.shape) + np.array([0.5 * t / 300, 0.0, 0.0])
+        u = rec.update(t, kp)
+    assert u.onset is None and not rec.decisions
