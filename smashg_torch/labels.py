@@ -1,6 +1,6 @@
 """Gesture labels on the command line: the dataset's own spelling, or a friendly one.
 
-A label is matched exactly first (``Angle``, ``BendedLine``, ``thumbs_up``); failing that,
+A label is matched exactly first (``CShape``, ``BendedLine``, ``thumbs_up``); failing that,
 by :func:`normalize_label` -- case, hyphens, apostrophes and spaces ignored, so ``OK``,
 ``thumbs-up``, ``call-me`` and ``let's-drink`` select ``ok``, ``thumbs_up``, ``call_me`` and
 ``lets_drink`` -- but only when exactly one of the dataset's labels matches. Whatever is

@@ -21,7 +21,7 @@ dataset's clips give them -- or hand keypoints ``(N, 21, 3)`` in metres (hand mo
 Without ``--n``, there is one trajectory per start (5 from the training clips); with it,
 start i is start ``i mod (number of starts)``.
 
-``--gesture`` takes a label (``Angle``, ``thumbs_up``; a friendly spelling such as
+``--gesture`` takes a label (``CShape``, ``thumbs_up``; a friendly spelling such as
 ``thumbs-up`` or ``OK`` if it matches one label only), a comma-separated list of them, or
 ``all``: every label of the dataset, plus the pooled model (``<checkpoints>/all/<model>/``) if
 one was trained (``train gesture=all pooled=true``). One gesture writes the layout below
@@ -61,7 +61,7 @@ LIMITS_HELP = (f"Limits (checked before any work): steps <= {MAX_STEPS} (raise w
 def parse_args(argv=None):
     p = ArgumentParser(prog="python -m smashg_torch.rollout", description=__doc__, epilog=LIMITS_HELP,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_setup_args(p, "a gesture label of the dataset (e.g. ok, thumbs_up, Angle; thumbs-up or OK where unambiguous), "
+    add_setup_args(p, "a gesture label of the dataset (e.g. ok, thumbs_up, CShape; thumbs-up or OK where unambiguous), "
                       "a comma-separated list of them, or 'all': every label, plus the pooled model if one was trained; "
                       "several gestures go to OUT/<label>/ each; or give --mix instead", gesture_required=False)
     add_mix_args(p)

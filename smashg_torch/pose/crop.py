@@ -22,7 +22,7 @@ TRACKING_KEYPOINTS = (0, 1, 2, 3, 5, 6, 9, 10, 13, 14, 17, 18)
 
 
 def normalize_angle(a: float) -> float:
-    """Angle in radians wrapped to [-pi, pi)."""
+    """The angle ``a`` in radians, wrapped to [-pi, pi)."""
     return a - 2 * math.pi * math.floor((a + math.pi) / (2 * math.pi))
 
 

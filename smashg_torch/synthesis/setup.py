@@ -39,7 +39,7 @@ MAX_VALUES = 100_000_000   # n x (steps + 1) x D numbers of output (800 MB of fl
 MIN_TOL = 1e-12            # smallest rtol / atol of dopri5
 MAX_SEED = 2**32 - 1
 
-GESTURE_HELP = ("gesture label of the dataset (e.g. ok, thumbs_up, Angle; thumbs-up or OK where unambiguous), "
+GESTURE_HELP = ("gesture label of the dataset (e.g. ok, thumbs_up, CShape; thumbs-up or OK where unambiguous), "
                 "or 'all' for the pooled model trained on every gesture (train gesture=all pooled=true)")
 
 

@@ -235,17 +235,17 @@ def test_bad_input_from_the_shell(env, tmp_path):
 @pytest.fixture(scope="module")
 def multi(env):
     """Models of 'ok' and 'scissors' (and the pooled 'all') on the hand data; models of a state
-    dataset whose labels keep their case ('Angle', 'BendedLine')."""
+    dataset whose labels keep their case ('CShape', 'BendedLine')."""
     ds = load_dataset(env / "hand")
     train_idx, _ = split_holdout(ds, 1)
     for g, m in fit_models(ds, ["ok", "scissors"], "krr", spec=FeatureSpec(), train_idx=train_idx).items():
         m.save(env / "ckpt_multi" / g / "krr")
-    cased = state_dataset(env / "cased", D=3, labels=("Angle", "BendedLine"))
-    models = fit_models(load_dataset(cased), ["Angle", "BendedLine", "all"], "krr", spec=None)
-    for g in ("Angle", "BendedLine"):
+    cased = state_dataset(env / "cased", D=3, labels=("CShape", "BendedLine"))
+    models = fit_models(load_dataset(cased), ["CShape", "BendedLine", "all"], "krr", spec=None)
+    for g in ("CShape", "BendedLine"):
         models[g].save(env / "ckpt_cased" / g / "krr")
     models["all"].save(env / "ckpt_cased_pooled" / "all" / "krr")
-    for g in ("Angle", "BendedLine"):
+    for g in ("CShape", "BendedLine"):
         models[g].save(env / "ckpt_cased_pooled" / g / "krr")
     return env
 
@@ -279,26 +279,26 @@ def test_all_is_every_label_plus_the_pooled_model_if_trained(multi, tmp_path, ca
                              "--data", multi / "cased"], capsys)
     assert code == 0, err
     out = tmp_path / "runs" / "rollout" / "all_krr_euler_d1"
-    assert json.loads((out / "rollout.json").read_text())["gestures"] == ["Angle", "BendedLine"]
+    assert json.loads((out / "rollout.json").read_text())["gestures"] == ["CShape", "BendedLine"]
     code, _, err = run_main(["--gesture", "all", "--n", "1", "--steps", "2", "--no-plot", "--checkpoints", multi / "ckpt_cased_pooled",
                              "--data", multi / "cased", "--out", tmp_path / "p"], capsys)
     assert code == 0, err
-    assert sorted(p.name for p in (tmp_path / "p").iterdir()) == ["Angle", "BendedLine", "all", "rollout.json"]
+    assert sorted(p.name for p in (tmp_path / "p").iterdir()) == ["BendedLine", "CShape", "all", "rollout.json"]
     assert json.loads((tmp_path / "p" / "all" / "rollout.json").read_text())["gesture"] == "all"
 
 
 def test_labels_are_case_preserving_and_friendly_spellings_must_be_unambiguous(multi, tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    for spelling in ("Angle", "angle"):
+    for spelling in ("CShape", "cshape"):
         code, _, err = run_main(["--gesture", spelling, "--n", "1", "--steps", "2", "--no-plot", "--checkpoints", multi / "ckpt_cased",
                                  "--data", multi / "cased"], capsys)
         assert code == 0, err
-        cfg = json.loads((tmp_path / "runs" / "rollout" / "Angle_krr_euler_d1" / "rollout.json").read_text())
-        assert cfg["gesture"] == "Angle" and cfg["checkpoint"].endswith(os.path.join("Angle", "krr"))
-    state_dataset(tmp_path / "twin", D=3, labels=("Angle", "angle"))
-    code, _, err = run_main(["--gesture", "ANGLE", "--checkpoints", multi / "ckpt_cased", "--data", tmp_path / "twin",
+        cfg = json.loads((tmp_path / "runs" / "rollout" / "CShape_krr_euler_d1" / "rollout.json").read_text())
+        assert cfg["gesture"] == "CShape" and cfg["checkpoint"].endswith(os.path.join("CShape", "krr"))
+    state_dataset(tmp_path / "twin", D=3, labels=("CShape", "cshape"))
+    code, _, err = run_main(["--gesture", "CSHAPE", "--checkpoints", multi / "ckpt_cased", "--data", tmp_path / "twin",
                              "--out", tmp_path / "x"], capsys)
-    assert code == 2 and "gesture 'ANGLE' is ambiguous: it matches Angle, angle" in err and err.count("\n") == 1
+    assert code == 2 and "gesture 'CSHAPE' is ambiguous: it matches CShape, cshape" in err and err.count("\n") == 1
     assert not (tmp_path / "x").exists()
 
 

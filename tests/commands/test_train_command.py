@@ -61,10 +61,10 @@ def test_train_on_generic_state_trajectories(tmp_path):
 def test_train_prints_each_model_and_the_held_out_errors(tmp_path, capsys):
     rng = np.random.default_rng(0)
     clips = [Clip(f"{label}{i}", label, np.ones(15, bool), states=np.cumsum(0.3 * rng.normal(size=(15, 3)), axis=0),
-                  handedness="unknown") for label in ("Angle", "BendedLine") for i in range(3)]
-    data = save_dataset(Dataset(clips, ["Angle", "BendedLine"]), tmp_path / "d")
+                  handedness="unknown") for label in ("CShape", "BendedLine") for i in range(3)]
+    data = save_dataset(Dataset(clips, ["CShape", "BendedLine"]), tmp_path / "d")
     cfg = compose("train", [f"data.path={data}", "data.generate=false", "data.holdout=1", f"checkpoint_dir={tmp_path / 'ck'}",
-                            "model.params.gamma=0.1", "gesture=angle"])
+                            "model.params.gamma=0.1", "gesture=cshape"])
     out = train.run(cfg)
-    assert list(out) == ["Angle"] and out["Angle"] == tmp_path / "ck" / "Angle" / "krr"
-    assert "Angle" in capsys.readouterr().out
+    assert list(out) == ["CShape"] and out["CShape"] == tmp_path / "ck" / "CShape" / "krr"
+    assert "CShape" in capsys.readouterr().out

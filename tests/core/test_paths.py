@@ -18,7 +18,7 @@ from conftest import run_main
 ROOT = Path(__file__).resolve().parents[2]
 
 BAD_NAMES = ["../../x", "..", ".", "a/b", "a\\b", "/abs/x", ".hidden", "", "a b", "x" * 129, "a\0b", "ok;rm"]
-GOOD_NAMES = ["BendedLine", "Multi_Models_2", "thumbs_up", "lets_drink", "ok", "Angle", "heee", "ok_000",
+GOOD_NAMES = ["BendedLine", "Multi_Models_2", "thumbs_up", "lets_drink", "ok", "CShape", "heee", "ok_000",
               "BendedLine_3", "ok_syn_000", "paper_syn_012", "clip_part2_1", "a-b", "v1.2", "a+b", "x" * 128]
 
 

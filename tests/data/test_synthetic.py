@@ -214,7 +214,7 @@ def test_default_shape_and_sampling():
 
 
 def _bend_deg(kp, a, b, c) -> np.ndarray:
-    """Angle (deg) between bones a->b and b->c, over frames."""
+    """The bend (deg) between bones a->b and b->c, over frames."""
     u = kp[:, b] - kp[:, a]
     v = kp[:, c] - kp[:, b]
     cos = (u * v).sum(-1) / np.linalg.norm(u, axis=-1) / np.linalg.norm(v, axis=-1)

@@ -30,23 +30,23 @@ def test_friendly_spellings_of_the_builtin_gestures(name, label):
 
 
 def test_labels_keep_their_case_and_an_exact_match_wins():
-    labels = ["Angle", "BendedLine", "angle"]
-    assert resolve_label("Angle", labels) == "Angle" and resolve_label("angle", labels) == "angle"
+    labels = ["CShape", "BendedLine", "cshape"]
+    assert resolve_label("CShape", labels) == "CShape" and resolve_label("cshape", labels) == "cshape"
     assert resolve_label("BendedLine", labels) == "BendedLine"
     assert resolve_label("bendedline", labels) == "BendedLine"  # the only label with that key
-    with pytest.raises(SmashgError, match=r"gesture 'ANGLE' is ambiguous: it matches Angle, angle; give the exact label"):
-        resolve_label("ANGLE", labels)
-    with pytest.raises(SmashgError, match=r"^unknown gesture 'Circle'; my data has: Angle, BendedLine, angle \(or 'all'\)$"):
+    with pytest.raises(SmashgError, match=r"gesture 'CSHAPE' is ambiguous: it matches CShape, cshape; give the exact label"):
+        resolve_label("CSHAPE", labels)
+    with pytest.raises(SmashgError, match=r"^unknown gesture 'Circle'; my data has: CShape, BendedLine, cshape \(or 'all'\)$"):
         resolve_label("Circle", labels, "my data")
-    with pytest.raises(SmashgError, match=r"unknown gesture 'all'; this dataset has: Angle, BendedLine, angle$"):
+    with pytest.raises(SmashgError, match=r"unknown gesture 'all'; this dataset has: CShape, BendedLine, cshape$"):
         resolve_label("all", labels, allow_all=False)
     assert normalize_label("Let's-Drink") == "lets_drink"  # the comparison key only
 
 
 def test_resolve_gestures_pooled_or_not(tmp_path):
-    ds = load_dataset(state_dataset(tmp_path / "d", ["Angle", "BendedLine"]))
-    assert resolve_gestures(ds, "all") == ["Angle", "BendedLine", ALL]
-    assert resolve_gestures(ds, "all", pooled=False) == ["Angle", "BendedLine"]
+    ds = load_dataset(state_dataset(tmp_path / "d", ["CShape", "BendedLine"]))
+    assert resolve_gestures(ds, "all") == ["CShape", "BendedLine", ALL]
+    assert resolve_gestures(ds, "all", pooled=False) == ["CShape", "BendedLine"]
     assert resolve_gestures(ds, "bendedline") == ["BendedLine"]
     clash = load_dataset(state_dataset(tmp_path / "c", ["All", "b"]))
     with pytest.raises(SmashgError, match="clashes with the pooled model's name"):
@@ -60,13 +60,13 @@ def train_cfg(data, ckpt, *overrides):
 
 
 def test_train_all_without_and_with_the_pooled_model(tmp_path, capsys):
-    data = state_dataset(tmp_path / "d", ["Angle", "BendedLine"])
+    data = state_dataset(tmp_path / "d", ["CShape", "BendedLine"])
     assert compose("train", []).pooled is False  # the default: one model per label only
     out = train_gestures(train_cfg(data, tmp_path / "a", "gesture=all"))
-    assert sorted(out) == ["Angle", "BendedLine"]
-    assert sorted(p.name for p in (tmp_path / "a").iterdir()) == ["Angle", "BendedLine"]
+    assert sorted(out) == ["BendedLine", "CShape"]
+    assert sorted(p.name for p in (tmp_path / "a").iterdir()) == ["BendedLine", "CShape"]
     out = train_gestures(train_cfg(data, tmp_path / "b", "gesture=all", "pooled=true"))
-    assert sorted(out) == ["Angle", "BendedLine", "all"]
+    assert sorted(out) == ["BendedLine", "CShape", "all"]
     meta = json.loads((tmp_path / "b" / "all" / "krr" / "model.json").read_text())
     assert meta["gesture"] == "all" and len(meta["info"]["train_clips"]) == 4  # 2 of each label (1 held out)
     with pytest.raises(SmashgError, match="pooled must be true or false"):
@@ -75,10 +75,10 @@ def test_train_all_without_and_with_the_pooled_model(tmp_path, capsys):
 
 
 def test_train_a_case_preserving_label_into_its_own_folder(tmp_path):
-    data = state_dataset(tmp_path / "d", ["Angle", "BendedLine"])
-    out = train_gestures(train_cfg(data, tmp_path / "ck", "gesture=angle"))
-    assert list(out) == ["Angle"] and out["Angle"] == tmp_path / "ck" / "Angle" / "krr"
-    meta = json.loads((out["Angle"] / "model.json").read_text())
-    assert meta["gesture"] == "Angle" and all(n.startswith("Angle") for n in meta["info"]["train_clips"])
-    with pytest.raises(SmashgError, match=r"unknown gesture 'circle'; this dataset has: Angle, BendedLine \(or 'all'\)"):
+    data = state_dataset(tmp_path / "d", ["CShape", "BendedLine"])
+    out = train_gestures(train_cfg(data, tmp_path / "ck", "gesture=cshape"))
+    assert list(out) == ["CShape"] and out["CShape"] == tmp_path / "ck" / "CShape" / "krr"
+    meta = json.loads((out["CShape"] / "model.json").read_text())
+    assert meta["gesture"] == "CShape" and all(n.startswith("CShape") for n in meta["info"]["train_clips"])
+    with pytest.raises(SmashgError, match=r"unknown gesture 'circle'; this dataset has: CShape, BendedLine \(or 'all'\)"):
         train_gestures(train_cfg(data, tmp_path / "ck", "gesture=circle"))
