@@ -26,8 +26,7 @@ The baseline, computed in the same run, is the study's kernel ridge: RBF, alpha 
 Prints a markdown table (one row per model) and writes to ``--out``: ``summary.md`` (that table
 and the per-shape table), ``per_shape.csv``, ``results.json`` (every demo's errors) and
 ``lasa_rollouts.png`` (the fields and rollouts of the baseline and the best model for a few
-shapes). Only the development shapes are meant to be used here: the held-out shapes are for
-the final check of a finished method.
+shapes). It runs on the 20 development shapes only and refuses any other.
 """
 from __future__ import annotations
 
@@ -303,13 +302,13 @@ def main(argv=None) -> int:
     from tqdm.auto import tqdm
 
     from smashg_torch.data.dataset import Dataset
-    from smashg_torch.data.lasa import HELDOUT_SHAPES, HELDOUT_WARNING, load_lasa, resolve_shapes
+    from smashg_torch.data.lasa import load_lasa, require_development
     from smashg_torch.dynamics import model_class
 
     torch.set_num_threads(1)
     t_start = time.perf_counter()
     try:
-        shapes = resolve_shapes(args.shapes)
+        shapes = require_development(args.shapes)
         if not 2 <= args.folds <= 7:
             raise ConfigError(f"--folds must be between 2 and 7 (7 = leave-one-demo-out), got {args.folds}")
         names = default_models() if args.models is None else [m.strip() for m in args.models.split(",") if m.strip()]
@@ -321,8 +320,6 @@ def main(argv=None) -> int:
             raise ConfigError(f"{BASELINE!r} is always run; it is not a model name")
         for name in names:
             model_class(name)
-        if set(shapes) & set(HELDOUT_SHAPES):
-            print(HELDOUT_WARNING, file=sys.stderr)
         settings = {BASELINE: (BASELINE_MODEL, dict(BASELINE_PARAMS), model_settings(BASELINE_MODEL)[1])}
         for name in names:
             settings[name] = (name, *model_settings(name))

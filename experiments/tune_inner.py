@@ -112,29 +112,29 @@ def model_settings(name: str) -> tuple[dict, dict, dict, dict]:
             OmegaConf.to_container(cfg.features, resolve=True), OmegaConf.to_container(cfg.standardizer, resolve=True))
 
 
-def check_not_heldout_lasa(path: Path) -> None:
-    """Refuse a dataset whose manifest lists a held-out LASA shape (read before any clip is)."""
+def check_development_lasa(path: Path) -> None:
+    """Refuse a LASA dataset (read from its manifest, before any clip) holding a shape outside
+    the 20 development shapes: tuning runs on those only."""
     from smashg_torch.data.dataset import MANIFEST
-    from smashg_torch.data.lasa import HELDOUT_SHAPES
+    from smashg_torch.data.lasa import require_development
 
     manifest = path / MANIFEST
     if not manifest.is_file():
         return
     try:
-        labels = json.loads(manifest.read_text()).get("labels") or []
+        meta = json.loads(manifest.read_text())
+        labels, description = meta.get("labels") or [], str(meta.get("description") or "")
     except (OSError, ValueError, AttributeError):
         return  # the loader reports a broken manifest
-    bad = sorted(set(map(str, labels)) & set(HELDOUT_SHAPES))
-    if bad:
-        raise SmashgError(f"{path} holds the held-out LASA shape(s) {', '.join(bad)}, which are for the final check "
-                          "only; tune on the development shapes (python -m smashg_torch.data.lasa --out DIR)")
+    if description.startswith("LASA"):
+        require_development([str(x) for x in labels])
 
 
 def open_data(path: str):
     from smashg_torch.data.builtin import open_dataset
 
     path = Path(path)
-    check_not_heldout_lasa(path)
+    check_development_lasa(path)
     default = path.resolve() == Path(DEFAULT_DATA).resolve()
     return open_dataset(path, generate=default, log=lambda m: print(m, file=sys.stderr))
 

@@ -92,11 +92,12 @@ def test_grid_and_errors(tuner, tmp_path, capsys):
         tuner.grid_settings({"alpha": 0.1})
     with pytest.raises(SmashgError, match="inner folds need"):
         tuner.inner_split(tiny_states(n_clips=3), 1, 3)
-    # a folder holding a held-out LASA shape is refused before it is read
+    # a LASA folder holding a shape outside the development shapes is refused before it is read
     (tmp_path / "lasa").mkdir()
-    (tmp_path / "lasa" / "dataset.json").write_text(json.dumps({"labels": ["CShape", "Sine"]}))
+    (tmp_path / "lasa" / "dataset.json").write_text(json.dumps({"labels": ["CShape", "MyShape"],
+                                                                "description": "LASA handwriting, 2 named shape(s)"}))
     assert tuner.main(["--model", "krr", "--data", str(tmp_path / "lasa")]) == 2
-    assert "held-out LASA shape(s) Sine" in capsys.readouterr().err
+    assert "MyShape are not development shapes" in capsys.readouterr().err
 
 
 def test_command_line(tuner, tmp_path, capsys):
