@@ -4,7 +4,7 @@
 # python -m smashg_torch.evaluate data.path=my_dataset data.generate=false out=runs/evaluate/mine
 defaults:
   - data: builtin
-  - model: krr
+  - model: eflow
   - trainer: default
   - _self_
   - override hydra/job_logging: none     # nothing is written but the report in `out`

@@ -5,7 +5,7 @@
 # python -m smashg_torch.train +experiment=study        (configs/experiment/study.yaml)
 defaults:
   - data: builtin
-  - model: krr
+  - model: eflow          # the default (stable by construction); model=krr is the study's reference
   - trainer: default
   - _self_
 

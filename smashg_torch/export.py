@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 
+from . import DEFAULT_MODEL
 from .cli import ArgumentParser, user_errors
 from .dynamics import onnx as onnx_lib
 from .dynamics.onnx import (DEFAULT_OPSET, FIXED_SOLVERS, MAX_DELTA, MAX_ROLLOUT_STEPS, check_export_args, export_checkpoint,
@@ -38,7 +39,7 @@ def parse_args(argv=None):
                        epilog="\n\n".join(graphs[:2]) + "\n\n" + f"Limits (checked before any work): --rollout-steps <= {MAX_ROLLOUT_STEPS}, "
                               f"0 < --delta <= {MAX_DELTA:g}; --out must be a file name in a writable folder.")
     p.add_argument("--gesture", required=True, help="the gesture the model was trained on (e.g. ok, thumbs-up, all)")
-    p.add_argument("--model", default="krr", help="model name (default: krr)")
+    p.add_argument("--model", default=DEFAULT_MODEL, help=f"model name (default: {DEFAULT_MODEL})")
     p.add_argument("--checkpoints", default="checkpoints", help="checkpoint folder of train (default: checkpoints)")
     p.add_argument("--out", default=None, help="ONNX file to write (default: in the checkpoint folder)")
     p.add_argument("--float32", action="store_true", help="export in float32 (default: float64)")

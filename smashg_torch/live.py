@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 
+from . import DEFAULT_MODEL
 from .analysis.live import LiveSettings, load_gesture_models, run_live, update_line
 from .cli import ArgumentParser, user_errors
 from .pose.adapter import load_adapter
@@ -41,7 +42,7 @@ def parse_args(argv=None):
     p.add_argument("--server", default=None, help="HOST:PORT of a 'python -m smashg_torch.serve' server (--backend remote)")
     p.add_argument("--token", default=None, help="shared token of the remote server")
     p.add_argument("--models", default="checkpoints", help="checkpoints folder: <models>/<gesture>/<model>/ (default: checkpoints)")
-    p.add_argument("--model", default="krr", help="which model of each gesture (default: krr)")
+    p.add_argument("--model", default=DEFAULT_MODEL, help=f"which model of each gesture (default: {DEFAULT_MODEL})")
     p.add_argument("--realtime", action="store_true", help="play a file at its frame rate, dropping frames when behind")
     p.add_argument("--buffer", type=int, default=2, help="frames the reader may hold (default: 2)")
     p.add_argument("--fps", type=float, default=None, help="the source's frame rate (default: read from it)")

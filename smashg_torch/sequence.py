@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 
+from . import DEFAULT_MODEL
 from .cli import ArgumentParser, user_errors
 from .dynamics import SOLVERS
 from .fileio import command_line
@@ -40,7 +41,7 @@ from .synthesis.setup import DEFAULT_CHECKPOINTS, DEFAULT_DATA, MAX_STEPS
 def parse_args(argv=None):
     p = ArgumentParser(prog="python -m smashg_torch.sequence", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--gestures", required=True, help="comma-separated gesture labels, performed in this order (repeats allowed)")
-    p.add_argument("--model", default="krr", help="registered model name: krr, rff, gp, node, ... (default: krr)")
+    p.add_argument("--model", default=DEFAULT_MODEL, help=f"registered model name: eflow, krr, rff, gp, node, ... (default: {DEFAULT_MODEL})")
     p.add_argument("--n", type=int, default=1, help="number of sequences, each from its own noisy start (default: 1)")
     p.add_argument("--sigma", type=float, default=0.1, help="start noise, standardised units (default: 0.1)")
     p.add_argument("--seed", type=int, default=0, help="seed of the start noise and start clips (default: 0)")

@@ -49,12 +49,14 @@ keeps up with the models' rate (the shipped one takes about 10 ms a frame on one
 from __future__ import annotations
 
 import math
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from .. import DEFAULT_MODEL
 from ..data.dataset import Clip
 from ..dynamics import GestureModel
 from ..errors import SmashgError
@@ -274,11 +276,19 @@ class LiveRecogniser:
 
 
 # --- models ---------------------------------------------------------------------------------
-def load_gesture_models(folder, model: str = "krr") -> dict[str, GestureModel]:
+def load_gesture_models(folder, model: str = DEFAULT_MODEL) -> dict[str, GestureModel]:
     """Every ``<folder>/<gesture>/<model>/`` checkpoint, by gesture (a clear error if none)."""
     from ..dynamics.base import load_model
 
+    from ..dynamics.shipped import SHIPPED_DIR, say, shipped_gestures
+
     root = Path(folder)
+    if os.path.normpath(root) == "checkpoints" and not any(  # the default folder, with none of the user's own
+            (p / model / "model.json").is_file() for p in (root.iterdir() if root.is_dir() else ())) \
+            and len(shipped_gestures(model)) >= 2:
+        gestures = shipped_gestures(model)
+        say(model, gestures)
+        return {g: load_model(SHIPPED_DIR / g / model) for g in gestures}
     if not root.is_dir():
         raise SmashgError(f"{root}: no such folder of checkpoints (train models first: python -m smashg_torch.train model={model})")
     found = sorted(p for p in root.iterdir() if (p / model / "model.json").is_file() and p.name != "all")

@@ -112,16 +112,30 @@ def clip_truth(clip: Clip, hand="builtin") -> np.ndarray:
     return _fit_mesh(clip, hand)[2]
 
 
-def render_clip(clip: Clip, path, *, renderer, hand, background: str = "dark", fill: float = 0.5,
-                seed: int = 0, forearm: bool = True) -> np.ndarray:
+def render_clip(clip: Clip, path, *, renderer, hand, background: str | np.ndarray = "dark", fill: float = 0.5,
+                seed: int = 0, forearm: bool = True, camera=None) -> np.ndarray:
     """Render ``clip`` (a hand clip, camera frame) to the mp4 ``path``; returns the truth, the
-    fitted mesh's keypoints (T, 21, 3) metres (NaN where the fit left a frame out)."""
+    fitted mesh's keypoints (T, 21, 3) metres (NaN where the fit left a frame out).
+
+    ``background``: a name of :data:`BACKGROUNDS` or an (H, W, 3) uint8 RGB image of the
+    renderer's size; ``camera``: a :class:`~smashg_torch.rendering.camera.Camera` to film with
+    (default: one at the origin zoomed so that the hand fills ``fill`` of the frame). The
+    renderer's look (skin colour, lights: ``renderer.set_look``) is used as it is set."""
     from ..rendering.video import VideoOutputs
 
     vertices, faces, truth, fitted = _fit_mesh(clip, hand)
     arm = [forearm_mesh(k) for k in truth[fitted]] if (forearm and fitted.any()) else []
-    renderer.set_view(vertices[fitted], fill=fill)
-    bg = background_image(background, renderer.size, seed)
+    if camera is None:
+        renderer.set_view(vertices[fitted], fill=fill)
+    else:
+        renderer.set_camera(camera)
+    if isinstance(background, np.ndarray):
+        width, height = renderer.size
+        if background.shape != (height, width, 3) or background.dtype != np.uint8:
+            raise SmashgError(f"background image must be ({height}, {width}, 3) uint8, got {background.dtype} {background.shape}")
+        bg = background
+    else:
+        bg = background_image(background, renderer.size, seed)
     arm_faces = arm[0][1] + vertices.shape[1] if arm else None
     all_faces = np.concatenate([faces, arm_faces]) if arm else faces
     with VideoOutputs(mp4=path, fps=clip.fps) as out:

@@ -6,10 +6,18 @@ from pathlib import Path
 from ..errors import DatasetError
 from .dataset import MANIFEST, Dataset, load_dataset
 
+#: the name of the shipped camera dataset wherever a dataset folder is asked for (data=camera)
+PACKAGE_CAMERA = "package:camera"
+
 
 def open_dataset(path: str | Path, generate: bool = True, n_clips: int = 9, seed: int = 0, log=print) -> Dataset:
     """Load the dataset at ``path``; if it is absent and ``generate``, write the built-in
-    synthetic gestures there first."""
+    synthetic gestures there first. ``package:camera`` is the camera dataset shipped with the
+    package (:mod:`smashg_torch.data.camera`), found from any working folder."""
+    if str(path) == PACKAGE_CAMERA:
+        from .camera import open_camera_data
+
+        return open_camera_data()
     path = Path(path)
     if not (path / MANIFEST).exists():
         if not generate:

@@ -25,7 +25,7 @@ from ..fileio import read_npz, staged_folder
 MODEL_REGISTRY: dict[str, type] = {}
 #: models shipped with the package; each lives in ``smashg_torch/dynamics/<name>.py`` and is
 #: imported on first use (so gpytorch is only loaded when a GP is asked for)
-BUILTIN_MODELS = ("krr", "rff", "gp", "node", "eflow")
+from .. import BUILTIN_MODELS  # noqa: E402  (the one list, light to import)
 CHECKPOINT_FORMAT = "smashg-dynamics"
 #: the files of a checkpoint folder (config.yaml is written by ``train``); other entries of an
 #: existing folder (training logs) are kept when a checkpoint is saved over it

@@ -33,6 +33,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from .. import DEFAULT_MODEL
 from ..errors import SmashgError
 from ..fileio import atomic_write, write_json
 
@@ -443,7 +444,7 @@ def check_out_file(out: Path) -> None:
         raise SmashgError(f"cannot write {out}: {parent} is not writable")
 
 
-def find_checkpoint(checkpoints, gesture: str, model: str = "krr") -> Path:
+def find_checkpoint(checkpoints, gesture: str, model: str = DEFAULT_MODEL) -> Path:
     """The checkpoint folder ``<checkpoints>/<label>/<model>/`` of ``gesture``, the label spelled as
     the checkpoint folder spells it (exact, else an unambiguous friendly spelling); a clear error,
     naming the ``train`` command to run, where there is none."""
@@ -458,6 +459,12 @@ def find_checkpoint(checkpoints, gesture: str, model: str = "krr") -> Path:
     label = hits[0] if hits else str(gesture).strip()
     folder = root / label / model
     if not (folder / "model.json").is_file() or not (folder / "model.npz").is_file():
+        from .shipped import say, shipped_folder
+
+        shipped = shipped_folder(label, model) if os.path.normpath(root) == "checkpoints" else None
+        if shipped is not None:  # the default folder holds none of the user's own: the shipped one
+            say(model, [label])
+            return shipped
         known = sorted(set(BUILTIN_MODELS) | set(MODEL_REGISTRY))
         hint = "" if model in known else f" (models: {', '.join(known)})"
         raise SmashgError(f"no {model} model for gesture {label!r}{hint}: {folder}/model.json not found; "

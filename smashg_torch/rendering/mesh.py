@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import os
 import sys
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -24,6 +25,29 @@ GL_BACKENDS = ("egl", "osmesa")
 #: linear-ish RGB of the skin material and of the background
 SKIN = (0.88, 0.66, 0.54)
 BACKGROUND = (0.95, 0.95, 0.95)
+
+
+@dataclass(frozen=True)
+class Light:
+    """A directional light fixed to the camera: ``color`` (RGB 0..1) at ``intensity``, shining
+    along the camera's view direction turned by ``yaw`` (degrees, negative: from the left) and
+    ``pitch`` (degrees, positive: from above)."""
+
+    color: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    intensity: float = 0.62
+    yaw: float = 0.0
+    pitch: float = 0.0
+
+
+@dataclass(frozen=True)
+class Look:
+    """What the renderer makes the hand look like: the ``skin`` colour (display RGB 0..1), the
+    ``ambient`` light (RGB) and the directional ``lights``. The default is the renderer's own
+    look: :data:`SKIN`, a key light from the camera and a fill light from the upper left."""
+
+    skin: tuple[float, float, float] = SKIN
+    ambient: tuple[float, float, float] = (0.36, 0.36, 0.36)
+    lights: tuple[Light, ...] = (Light((1.0, 1.0, 1.0), 0.62, 0.0, 0.0), Light((1.0, 1.0, 1.0), 0.3, -40.0, 35.0))
 
 _loaded_platform: str | None = None
 
@@ -163,9 +187,10 @@ class _PyrenderBackend:
 
             self._rm_shaders = weakref.finalize(self, shutil.rmtree, self.shader_dir, True)  # also at exit
             self.renderer._renderer._program_cache = ShaderProgramCache(shader_dir=self.shader_dir)
-            self.scene = pyrender.Scene(bg_color=[*map(float, BACKGROUND), 1.0], ambient_light=[0.36, 0.36, 0.36])
-            self.material = pyrender.MetallicRoughnessMaterial(
-                baseColorFactor=[*SKIN, 1.0], metallicFactor=0.0, roughnessFactor=0.65, doubleSided=True)
+            self.look = Look()
+            self.scene = pyrender.Scene(bg_color=[*map(float, BACKGROUND), 1.0], ambient_light=list(self.look.ambient))
+            self.material = self._material(self.look.skin)
+            self.camera = None
             self.camera_node = None
             self.light_nodes = []
             self.mesh_node = None
@@ -176,21 +201,36 @@ class _PyrenderBackend:
             self.close()
             raise
 
+    def _material(self, skin):
+        return self.pyrender.MetallicRoughnessMaterial(
+            baseColorFactor=[*map(float, skin), 1.0], metallicFactor=0.0, roughnessFactor=0.65, doubleSided=True)
+
+    def set_look(self, look: Look) -> None:
+        self.look = look
+        self.material = self._material(look.skin)
+        self.scene.ambient_light = np.asarray(look.ambient, dtype=float)
+        if self.camera is not None:
+            self.set_camera(self.camera)
+
     def set_camera(self, camera: Camera) -> None:
         pr = self.pyrender
+        self.camera = camera
         for node in [self.camera_node, *self.light_nodes]:
             if node is not None:
                 self.scene.remove_node(node)
         pose = camera.pose_opengl()
         cam = pr.IntrinsicsCamera(camera.fx, camera.fy, camera.cx, camera.cy, znear=camera.znear, zfar=camera.zfar)
         self.camera_node = self.scene.add(cam, pose=pose)
-        # a key light from the camera, a fill light from the upper left (both fixed to the camera)
-        key = self.scene.add(pr.DirectionalLight(color=np.ones(3), intensity=0.62), pose=pose)
-        tilt = _rotation([1.0, 0.0, 0.0], np.deg2rad(35)) @ _rotation([0.0, 1.0, 0.0], np.deg2rad(-40))
-        fill_pose = pose.copy()
-        fill_pose[:3, :3] = pose[:3, :3] @ tilt
-        fill = self.scene.add(pr.DirectionalLight(color=np.ones(3), intensity=0.3), pose=fill_pose)
-        self.light_nodes = [key, fill]
+        # the look's lights, fixed to the camera (by default a key light from the camera and a
+        # fill light from the upper left)
+        self.light_nodes = []
+        for light in self.look.lights:
+            light_pose = pose.copy()
+            if light.yaw or light.pitch:
+                tilt = _rotation([1.0, 0.0, 0.0], np.deg2rad(light.pitch)) @ _rotation([0.0, 1.0, 0.0], np.deg2rad(light.yaw))
+                light_pose[:3, :3] = pose[:3, :3] @ tilt
+            node = pr.DirectionalLight(color=np.asarray(light.color, dtype=float), intensity=float(light.intensity))
+            self.light_nodes.append(self.scene.add(node, pose=light_pose))
 
     def render(self, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
         pr = self.pyrender
@@ -255,6 +295,10 @@ class _MatplotlibBackend:
         self.collection = PolyCollection([], closed=True, antialiased=True, linewidths=0.6)
         ax.add_collection(self.collection)
         self.camera: Camera | None = None
+        self.look = Look()
+
+    def set_look(self, look: Look) -> None:
+        self.look = look  # only the skin colour: this backend has its own fixed shading
 
     def set_camera(self, camera: Camera) -> None:
         self.camera = camera
@@ -274,7 +318,7 @@ class _MatplotlibBackend:
             light = np.array([0.35, -0.45, -1.0])
             light /= np.linalg.norm(light)
             shade = 0.32 + 0.5 * np.clip(facing[order], 0, 1) + 0.25 * np.clip(fn[order] @ light, 0, 1)
-            colors = np.clip(np.asarray(SKIN)[None] * shade[:, None] * 1.05, 0, 1)
+            colors = np.clip(np.asarray(self.look.skin)[None] * shade[:, None] * 1.05, 0, 1)
             rgba = np.concatenate([colors, np.ones((len(order), 1))], axis=1)
             self.collection.set_verts(uv[faces[order]])
             self.collection.set_facecolor(rgba)
@@ -342,6 +386,14 @@ class MeshRenderer:
         """Fix the camera so that every finite point of ``points`` ``(..., 3)`` (e.g. all the
         sequence's vertices, and its keypoints) is in view; returns the camera."""
         return self.set_camera(fit_camera(points, self.size, fill=fill))
+
+    def set_look(self, look: Look | None = None) -> Look:
+        """Set the skin colour and the lights (:class:`Look`; None: the default look) for the
+        frames rendered from now on; the camera stays. The matplotlib backend takes only the
+        skin colour."""
+        look = look or Look()
+        self._impl.set_look(look)
+        return look
 
     def set_camera(self, camera: Camera) -> Camera:
         if (camera.width, camera.height) != self.size:

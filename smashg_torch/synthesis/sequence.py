@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import DEFAULT_MODEL
 from ..data.dataset import Clip, Dataset
 from ..dynamics import GestureModel, integrate
 from ..errors import SmashgError
@@ -344,7 +345,7 @@ class SequenceSettings:
     """The ``sequence`` command's options (names and defaults)."""
 
     gestures: str
-    model: str = "krr"
+    model: str = DEFAULT_MODEL
     n: int = 1
     sigma: float = 0.1
     seed: int = 0

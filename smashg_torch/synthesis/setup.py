@@ -18,7 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..data.builtin import open_dataset
+from .. import DEFAULT_MODEL
+from ..data.builtin import PACKAGE_CAMERA, open_dataset
+from ..dynamics.shipped import say as say_shipped, shipped_folder
 from ..data.dataset import Clip, Dataset
 from ..dynamics import SOLVERS, GestureModel, load_model, model_class
 from ..errors import ConfigError, SmashgError
@@ -47,7 +49,7 @@ def add_setup_args(p: argparse.ArgumentParser, gesture_help: str = GESTURE_HELP,
     """Options shared by ``rollout`` and ``compare``: which model, which data, which starts
     (``gesture_required=False``: the command checks that ``--gesture`` or an alternative is given)."""
     p.add_argument("--gesture", required=gesture_required, default=None, help=gesture_help)
-    p.add_argument("--model", default="krr", help="registered model name: krr, rff, gp, node, ... (default: krr)")
+    p.add_argument("--model", default=DEFAULT_MODEL, help=f"registered model name: eflow, krr, rff, gp, node, ... (default: {DEFAULT_MODEL})")
     p.add_argument("--n", type=int, default=5, help="number of trajectories / starts (default: 5)")
     p.add_argument("--sigma", type=float, default=0.1, help="start noise, standard deviation in standardised units (default: 0.1)")
     p.add_argument("--seed", type=int, default=0, help="seed of the start noise (default: 0)")
@@ -66,7 +68,7 @@ class SetupOptions:
     common part of the ``rollout`` and ``compare`` settings."""
 
     gesture: str | None = None
-    model: str = "krr"
+    model: str = DEFAULT_MODEL
     n: int | None = 5
     sigma: float = 0.1
     seed: int = 0
@@ -140,7 +142,7 @@ def check_values(n: int, frames: int, dim: int) -> None:
 def train_command(gesture: str, model: str, checkpoints: str, data: str) -> str:
     """The ``train`` command line that makes the checkpoint ``load_setup`` looked for."""
     cmd = f"python -m smashg_torch.train gesture={gesture}"
-    if model != "krr":
+    if model != DEFAULT_MODEL:
         cmd += f" model={model}"
     if data != DEFAULT_DATA:
         cmd += f" data.path={data}"
@@ -223,8 +225,15 @@ def load_setup(gesture: str, model_name: str, checkpoints: str, data: str, datas
         raise SmashgError(f"{path} has no clip of gesture {g!r} to start from")
     folder = Path(checkpoints) / g / model_name
     if not (folder / "model.json").is_file():
-        raise SmashgError(f"no trained {model_name!r} model for gesture {g!r} in {folder}; "
-                          f"train it first: {train_command(g, model_name, checkpoints, data)}")
+        shipped = shipped_folder(g, model_name) if os.path.normpath(checkpoints) == DEFAULT_CHECKPOINTS else None
+        if shipped is None:
+            raise SmashgError(f"no trained {model_name!r} model for gesture {g!r} in {folder}; "
+                              f"train it first: {train_command(g, model_name, checkpoints, data)}")
+        folder = shipped
+        say_shipped(model_name, [g])
+        if os.path.normpath(data) == os.path.normpath(DEFAULT_DATA):  # starts as the shipped model saw its clips
+            dataset = open_dataset(PACKAGE_CAMERA)
+            pool = dataset.by_label(g)
     model = load_model(folder)
     if model.dynamics.name != model_name:
         raise SmashgError(f"{folder} holds a {model.dynamics.name!r} model, not {model_name!r}")

@@ -16,13 +16,14 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .. import BUILTIN_MODELS, DEFAULT_MODEL
 from ..data.dataset import MANIFEST, Clip, load_dataset
 from ..errors import SmashgError
 from ..paths import resolve_inside
 
 MAX_DEPTH = 6
 #: models preferred for the PCA plane's field, in order (any other found is used after these)
-MODEL_ORDER = ("krr", "eflow", "gp", "rff", "node")
+MODEL_ORDER = (DEFAULT_MODEL,) + tuple(m for m in BUILTIN_MODELS if m != DEFAULT_MODEL)
 
 
 @dataclass

@@ -64,12 +64,12 @@ def test_bad_settings_and_models_are_refused(builtin_models, tmp_path):
     with pytest.raises(SmashgError, match="no gesture models"):
         LiveRecogniser({})
     with pytest.raises(SmashgError, match="no such folder"):
-        load_gesture_models(tmp_path / "none")
+        load_gesture_models(tmp_path / "none", "krr")
     models["ok"].save(tmp_path / "ck" / "ok" / "krr")
     with pytest.raises(SmashgError, match="1 krr model"):
-        load_gesture_models(tmp_path / "ck")
+        load_gesture_models(tmp_path / "ck", "krr")
     models["paper"].save(tmp_path / "ck" / "paper" / "krr")
-    assert sorted(load_gesture_models(tmp_path / "ck")) == ["ok", "paper"]
+    assert sorted(load_gesture_models(tmp_path / "ck", "krr")) == ["ok", "paper"]
 
 
 def test_a_right_hand_is_mirrored_into_the_left_convention():

@@ -48,8 +48,8 @@ def data(tmp_path):
 # -------------------------------------------------------------------------- train and evaluate
 
 TRAIN_CASES = [
-    (["model.params.alpha=inf"], "alpha must be positive (a finite number > 0)"),
-    (["model.params.gamma=nan"], "gamma must be positive (a finite number > 0)"),
+    (["model=krr", "model.params.alpha=inf"], "alpha must be positive (a finite number > 0)"),
+    (["model=krr", "model.params.gamma=nan"], "gamma must be positive (a finite number > 0)"),
     (["model=node", "trainer.lr=nan"], "trainer.lr must be a finite number > 0"),
     (["model=node", "trainer.lr=-1"], "trainer.lr must be a finite number > 0"),
     (["model=node", "trainer.max_epochs=0"], "trainer.max_epochs must be an integer >= 1"),
@@ -88,7 +88,7 @@ EVALUATE_CASES = [
     (["out=FILE"], "is an existing file"),
     (["out=FILE/sub/out"], "is a file"),
     (["trainer.lr=nan"], "trainer.lr must be a finite number > 0"),
-    (["model.params.alpha=inf"], "alpha must be positive (a finite number > 0)"),
+    (["model=krr", "model.params.alpha=inf"], "alpha must be positive (a finite number > 0)"),
 ]
 
 
@@ -146,7 +146,7 @@ def checkpoint(tmp_path_factory):
     """A trained krr checkpoint folder (ck/ok/krr) and its dataset; copied per test."""
     base = tmp_path_factory.mktemp("ck")
     data = state_data(base / "d")
-    cfg = compose("train", ["gesture=ok", f"data.path={data}", "data.generate=false", f"checkpoint_dir={base / 'ck'}"])
+    cfg = compose("train", ["model=krr", "gesture=ok", f"data.path={data}", "data.generate=false", f"checkpoint_dir={base / 'ck'}"])
     train.run(cfg)
     return base
 
@@ -201,7 +201,7 @@ def test_a_tampered_checkpoint_is_refused_at_load_and_by_rollout(checkpoint, tmp
         load_model(folder)
     assert message in str(info.value) and str(folder) in str(info.value)
     out = tmp_path / "out"
-    code, _, err = run_main(rollout.main, ["--gesture", "ok", "--checkpoints", tmp_path / "ck", "--data", checkpoint / "d",
+    code, _, err = run_main(rollout.main, ["--model", "krr", "--gesture", "ok", "--checkpoints", tmp_path / "ck", "--data", checkpoint / "d",
                                            "--no-plot", "--out", out], capsys)
     assert code == 2 and message in one_error_line(err) and not out.exists()
 

@@ -22,14 +22,14 @@ def env(small_krr):
 
 
 def run_main(argv, capsys):
-    return run_in_process(compare_cmd.main, argv, capsys)
+    return run_in_process(compare_cmd.main, ["--model", "krr", *argv], capsys)  # krr checkpoints here; a later --model wins
 
 
 def test_compare_command_writes_table_csv_json_and_plots(env, tmp_path):
     out = tmp_path / "cmp"
     args = ["--gesture", "ok", "--deltas", "1,0.5", "--solvers", "euler,rk4", "--horizon", "6", "--n", "2",
             "--checkpoints", env / "ckpt", "--data", env / "hand", "--out", out]
-    r = subprocess.run([sys.executable, "-m", "smashg_torch.compare", *map(str, args)], cwd=tmp_path, capture_output=True, text=True,
+    r = subprocess.run([sys.executable, "-m", "smashg_torch.compare", "--model", "krr", *map(str, args)], cwd=tmp_path, capture_output=True, text=True,
                        env=dict(os.environ, PYTHONPATH=str(ROOT)), timeout=120)
     assert r.returncode == 0, r.stderr
     with open(out / "compare.csv") as fh:

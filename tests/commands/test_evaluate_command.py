@@ -27,7 +27,7 @@ def small_data(tmp_path_factory):
 
 def test_command_writes_the_report(small_data, tmp_path):
     out = tmp_path / "report"
-    r = run(["-m", "smashg_torch.evaluate", f"data.path={small_data}", "data.generate=false", "folds=2", "k=3", f"out={out}"], tmp_path)
+    r = run(["-m", "smashg_torch.evaluate", "model=krr", f"data.path={small_data}", "data.generate=false", "folds=2", "k=3", f"out={out}"], tmp_path)
     assert r.returncode == 0, r.stderr
     assert "| **all** | 18 |" in r.stdout and "recognition (lowest one-step error)" in r.stdout
     metrics = json.loads((out / "metrics.json").read_text())

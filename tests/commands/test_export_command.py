@@ -25,7 +25,7 @@ def checkpoints(tmp_path_factory):
 
 def test_command_writes_the_graph_and_its_sidecar(checkpoints, capsys):
     root, model = checkpoints
-    export_cmd.main(["--gesture", "OK", "--checkpoints", str(root)])
+    export_cmd.main(["--model", "krr", "--gesture", "OK", "--checkpoints", str(root)])
     folder = root / "ok" / "krr"
     assert "max |onnxruntime - torch|" in capsys.readouterr().out
     meta = json.loads((folder / "field.onnx.json").read_text())
@@ -46,10 +46,10 @@ def test_command_writes_the_graph_and_its_sidecar(checkpoints, capsys):
 
 def test_command_float32_rollout_and_out(checkpoints, tmp_path, capsys):
     root, _ = checkpoints
-    export_cmd.main(["--gesture", "ok", "--checkpoints", str(root), "--float32"])
+    export_cmd.main(["--model", "krr", "--gesture", "ok", "--checkpoints", str(root), "--float32"])
     assert json.loads((root / "ok" / "krr" / "field_float32.onnx.json").read_text())["dtype"] == "float32"
     out = tmp_path / "deploy" / "ok_rk4.onnx"
-    export_cmd.main(["--gesture", "ok", "--checkpoints", str(root), "--out", str(out), "--rollout-steps", "5", "--solver", "rk4"])
+    export_cmd.main(["--model", "krr", "--gesture", "ok", "--checkpoints", str(root), "--out", str(out), "--rollout-steps", "5", "--solver", "rk4"])
     meta = json.loads(Path(f"{out}.json").read_text())
     assert meta["kind"] == "rollout" and meta["rollout"] == {"steps": 5, "delta": 1.0, "solver": "rk4"}
     assert meta["output"] == {"name": "trajectory", "shape": [None, 6, 63]}
@@ -59,26 +59,26 @@ def test_command_float32_rollout_and_out(checkpoints, tmp_path, capsys):
 
 def run_cli(args, cwd):
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    return subprocess.run([sys.executable, "-m", "smashg_torch.export", *args], cwd=cwd, env=env,
+    return subprocess.run([sys.executable, "-m", "smashg_torch.export", "--model", "krr", *args], cwd=cwd, env=env,
                           capture_output=True, text=True, timeout=120)
 
 
 def test_a_graph_that_fails_its_check_is_not_left_behind(checkpoints, tmp_path, monkeypatch, capsys):
     root, _ = checkpoints
     out = tmp_path / "deploy" / "f.onnx"
-    export_cmd.main(["--gesture", "ok", "--checkpoints", str(root), "--out", str(out)])
+    export_cmd.main(["--model", "krr", "--gesture", "ok", "--checkpoints", str(root), "--out", str(out)])
     good, good_side = out.read_bytes(), Path(f"{out}.json").read_bytes()
     capsys.readouterr()
     monkeypatch.setattr(OnnxField, "run", lambda self, z: np.full((len(z), 63), 1e3))  # the check fails
     with pytest.raises(SystemExit) as exc:
-        export_cmd.main(["--gesture", "ok", "--checkpoints", str(root), "--out", str(out)])
+        export_cmd.main(["--model", "krr", "--gesture", "ok", "--checkpoints", str(root), "--out", str(out)])
     assert exc.value.code == 2 and "disagrees with torch" in capsys.readouterr().err
     # the earlier graph and its sidecar are as they were, and no staged file is left
     assert out.read_bytes() == good and Path(f"{out}.json").read_bytes() == good_side
     assert sorted(p.name for p in out.parent.iterdir()) == ["f.onnx", "f.onnx.json"]
     fresh = tmp_path / "new" / "g.onnx"
     with pytest.raises(SystemExit):
-        export_cmd.main(["--gesture", "ok", "--checkpoints", str(root), "--out", str(fresh)])
+        export_cmd.main(["--model", "krr", "--gesture", "ok", "--checkpoints", str(root), "--out", str(fresh)])
     assert list(fresh.parent.iterdir()) == []  # a first export that fails leaves nothing
 
 
@@ -100,7 +100,7 @@ def test_missing_checkpoint_is_one_clear_line(tmp_path):
 def test_command_bad_input(checkpoints, capsys, args, message):
     root, _ = checkpoints
     with pytest.raises(SystemExit) as e:
-        export_cmd.main([*args, "--checkpoints", str(root)])
+        export_cmd.main(["--model", "krr", *args, "--checkpoints", str(root)])
     assert e.value.code == 2
     err = capsys.readouterr().err
     assert message in err and err.strip().count("\n") == 0

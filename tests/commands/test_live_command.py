@@ -14,19 +14,19 @@ def _one_error(code, out, err):
 
 
 def test_a_missing_file_is_one_error_line(tmp_path, capsys):
-    line = _one_error(*run_main(main, ["--source", tmp_path / "none.mp4", "--models", tmp_path], capsys))
+    line = _one_error(*run_main(main, ["--model", "krr", "--source", tmp_path / "none.mp4", "--models", tmp_path], capsys))
     assert "no such file" in line
 
 
 def test_a_camera_that_cannot_be_opened_is_one_error_line(tmp_path, capsys):
-    line = _one_error(*run_main(main, ["--source", "97", "--models", tmp_path], capsys))
+    line = _one_error(*run_main(main, ["--model", "krr", "--source", "97", "--models", tmp_path], capsys))
     assert "camera 97: cannot open it" in line
 
 
 def test_a_file_that_is_not_a_video_is_one_error_line(tmp_path, capsys):
     junk = tmp_path / "junk.mp4"
     junk.write_text("nope")
-    line = _one_error(*run_main(main, ["--source", junk, "--models", tmp_path], capsys))
+    line = _one_error(*run_main(main, ["--model", "krr", "--source", junk, "--models", tmp_path], capsys))
     assert "cannot read it as a video" in line
 
 
@@ -34,13 +34,13 @@ def test_missing_models_are_one_error_line(tmp_path, capsys):
     from support.videos import write_video
 
     video = write_video(tmp_path / "v.avi", [np.zeros((32, 32, 3), np.uint8)] * 3, fourcc="MJPG")
-    line = _one_error(*run_main(main, ["--source", video, "--models", tmp_path / "ck"], capsys))
+    line = _one_error(*run_main(main, ["--model", "krr", "--source", video, "--models", tmp_path / "ck"], capsys))
     assert "train" in line
 
 
 def test_bad_options_are_one_error_line(tmp_path, capsys):
-    _one_error(*run_main(main, ["--source", "0", "--backend", "nope"], capsys))
-    _one_error(*run_main(main, ["--source", tmp_path / "x.mp4", "--window", "abc"], capsys))
+    _one_error(*run_main(main, ["--model", "krr", "--source", "0", "--backend", "nope"], capsys))
+    _one_error(*run_main(main, ["--model", "krr", "--source", tmp_path / "x.mp4", "--window", "abc"], capsys))
 
 
 def test_help_explains_dropping_and_the_decision(capsys):
@@ -54,7 +54,7 @@ def test_a_run_on_a_video_without_a_hand_prints_every_frame_and_the_summary(tmp_
     from support.videos import write_video
 
     video = write_video(tmp_path / "v.avi", [np.full((64, 64, 3), 120, np.uint8)] * 6, fps=15.0, fourcc="MJPG")
-    code, out, err = run_main(main, ["--source", video, "--models", _two_models(small_krr, tmp_path / "ck"), "--threads", "1"], capsys)
+    code, out, err = run_main(main, ["--model", "krr", "--source", video, "--models", _two_models(small_krr, tmp_path / "ck"), "--threads", "1"], capsys)
     assert code in (0, None), err
     frames = [line for line in out.splitlines() if line.startswith("frame ")]
     assert len(frames) == 6 and all("latency" in f and "no hand" in f for f in frames)
@@ -80,7 +80,7 @@ def test_a_run_through_the_pose_server_finds_the_hand(tmp_path, capsys, small_kr
     video = write_video(tmp_path / "v.mp4", moving_photo_frames(cv2.imread(str(FIXTURES / "handSrc.jpg")), 8), fps=15.0)
     models = _two_models(small_krr, tmp_path / "ck")
     with ServerThread(workers=1, threads=1, read_timeout=1.5) as srv:
-        code, out, err = run_main(main, ["--source", video, "--models", models, "--backend", "remote", "--server", srv.server], capsys)
+        code, out, err = run_main(main, ["--model", "krr", "--source", video, "--models", models, "--backend", "remote", "--server", srv.server], capsys)
     assert code in (0, None), err
     frames = [line for line in out.splitlines() if line.startswith("frame ")]
     assert len(frames) == 8
@@ -92,7 +92,7 @@ def test_remote_without_a_server_is_one_error_line(tmp_path, capsys, small_krr):
     from support.videos import write_video
 
     video = write_video(tmp_path / "v.avi", [np.zeros((32, 32, 3), np.uint8)] * 3, fourcc="MJPG")
-    line = _one_error(*run_main(main, ["--source", video, "--models", _two_models(small_krr, tmp_path / "ck"), "--backend", "remote"], capsys))
+    line = _one_error(*run_main(main, ["--model", "krr", "--source", video, "--models", _two_models(small_krr, tmp_path / "ck"), "--backend", "remote"], capsys))
     assert "--server" in line
 
 
@@ -103,9 +103,9 @@ def test_a_bad_adapter_is_one_error_line_and_a_good_one_runs(tmp_path, capsys, s
 
     video = write_video(tmp_path / "v.avi", [np.full((64, 64, 3), 120, np.uint8)] * 3, fps=15.0, fourcc="MJPG")
     models = _two_models(small_krr, tmp_path / "ck")
-    line = _one_error(*run_main(main, ["--source", video, "--models", models, "--adapter", tmp_path / "none.npz"], capsys))
+    line = _one_error(*run_main(main, ["--model", "krr", "--source", video, "--models", models, "--adapter", tmp_path / "none.npz"], capsys))
     assert "none.npz" in line and "skeleton adapter" in line
     adapter = SkeletonAdapter.identity().save(tmp_path / "a.npz")
-    code, out, err = run_main(main, ["--source", video, "--models", models, "--adapter", adapter, "--threads", "1", "--quiet"], capsys)
+    code, out, err = run_main(main, ["--model", "krr", "--source", video, "--models", models, "--adapter", adapter, "--threads", "1", "--quiet"], capsys)
     assert code in (0, None), err
     assert "3 frames processed" in out

@@ -97,15 +97,20 @@ def test_a_diverging_rollout_is_saved_with_its_non_finite_frames_masked(env, tmp
     assert code == 0 and "warning" not in err
 
 
+def krr(argv):
+    """The checkpoints here are the study's krr (cheap to fit); a test's own --model comes later and wins."""
+    return ["--model", "krr", *argv]
+
+
 def run_main(argv, capsys):
-    return run_in_process(rollout_cmd.main, argv, capsys)
+    return run_in_process(rollout_cmd.main, krr(argv), capsys)
 
 
 def test_euler_with_delta_one_is_the_studys_map_through_the_files(env, tmp_path):
     out = tmp_path / "out"
     args = ["--gesture", "ok", "--solver", "euler", "--delta", "1", "--steps", "12", "--n", "4", "--sigma", "0.1", "--seed", "3",
             "--checkpoints", env / "ckpt", "--data", env / "hand", "--out", out]
-    r = subprocess.run([sys.executable, "-m", "smashg_torch.rollout", *map(str, args)], cwd=tmp_path, capture_output=True, text=True,
+    r = subprocess.run([sys.executable, "-m", "smashg_torch.rollout", *map(str, krr(args))], cwd=tmp_path, capture_output=True, text=True,
                        env=dict(os.environ, PYTHONPATH=str(ROOT)), timeout=120)
     assert r.returncode == 0, r.stderr
     ds = load_dataset(out / "trajectories")
@@ -146,7 +151,7 @@ def test_rollout_output_round_trips_with_shapes_and_provenance(env, tmp_path, ca
     cfg = json.loads((out / "rollout.json").read_text())
     assert cfg["solver"] == "rk4" and cfg["delta"] == 0.5 and cfg["steps"] == 10 and cfg["n"] == 3 and cfg["duration"] == 5.0
     assert cfg["model_params"]["gamma"] == 0.01 and cfg["start_source"] == "train_clips" and cfg["dim"] == 63
-    assert cfg["command"].startswith("python -m smashg_torch.rollout --gesture OK")
+    assert cfg["command"].startswith("python -m smashg_torch.rollout --model krr --gesture OK")
     assert (out / "rollout.png").stat().st_size > 1000
     # every synthesis is checked for being a hand, beside the real start clips
     v = cfg["validity"]
@@ -198,7 +203,7 @@ BAD = [
     (["--n", "0"], "n must be >= 1, got 0"),
     (["--sigma", "-1"], "sigma must be >= 0"),
     (["--checkpoints", "{base}/nowhere"], "no trained 'krr' model for gesture 'ok' in {base}/nowhere/ok/krr; train it first: "
-     "python -m smashg_torch.train gesture=ok data.path={hand} checkpoint_dir={base}/nowhere"),
+     "python -m smashg_torch.train gesture=ok model=krr data.path={hand} checkpoint_dir={base}/nowhere"),
     (["--checkpoints", "{base}/ckpt_6d"], "gives 66 hand features but the model has dimension 63"),
     (["--checkpoints", "{base}/ckpt_state"], "was trained on 4-D state trajectories, but {hand} holds hand keypoints"),
     (["--data", "{base}/states"], "was trained on hand features, but {base}/states holds 4-D state trajectories"),

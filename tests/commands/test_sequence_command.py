@@ -18,7 +18,7 @@ def six(tmp_path_factory):
 
 
 def run(argv, capsys):
-    return run_main(sequence_cmd.main, argv, capsys)
+    return run_main(sequence_cmd.main, ["--model", "krr", *argv], capsys)  # krr checkpoints here; a later --model wins
 
 
 def test_the_output_is_a_dataset_with_segments_switches_a_video_and_a_strip(six, tmp_path, capsys):

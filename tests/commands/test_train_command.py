@@ -16,7 +16,7 @@ def small_data(small_builtin):
 
 
 def test_train_one_gesture_writes_a_checkpoint(small_data, tmp_path):
-    r = run_module(["smashg_torch.train", "gesture=OK", f"data.path={small_data}", "data.holdout=1"], tmp_path)
+    r = run_module(["smashg_torch.train", "model=krr", "gesture=OK", f"data.path={small_data}", "data.holdout=1"], tmp_path)
     assert r.returncode == 0, r.stderr
     folder = tmp_path / "checkpoints" / "ok" / "krr"
     meta = json.loads((folder / "model.json").read_text())
@@ -29,7 +29,7 @@ def test_train_one_gesture_writes_a_checkpoint(small_data, tmp_path):
 @pytest.mark.parametrize("args,message", [
     (["gesture=wave"], "unknown gesture 'wave'"),
     (["data.path=nowhere", "data.generate=false"], "nowhere: dataset not found"),
-    (["model.params.alpha=-1"], "alpha must be positive"),
+    (["model=krr", "model.params.alpha=-1"], "alpha must be positive"),
     (["features.rotation=quaternion"], "unknown rotation 'quaternion'"),
     (["data.holdout=4"], "cannot hold out 4"),
     (["model=bogus"], "unknown model 'bogus'; available: "),
@@ -51,7 +51,7 @@ def test_train_on_generic_state_trajectories(tmp_path):
             y = np.cumsum(rng.normal(size=(20, 4)), axis=0) * (1 if label == "a" else -1)
             clips.append(Clip(f"{label}{i}", label, np.ones(20, bool), states=y, handedness="unknown"))
     save_dataset(Dataset(clips, ["a", "b"]), tmp_path / "states")
-    r = run_module(["smashg_torch.train", "gesture=all", "pooled=true", f"data.path={tmp_path / 'states'}", "data.generate=false"], tmp_path)
+    r = run_module(["smashg_torch.train", "model=krr", "gesture=all", "pooled=true", f"data.path={tmp_path / 'states'}", "data.generate=false"], tmp_path)
     assert r.returncode == 0, r.stderr
     assert sorted(p.name for p in (tmp_path / "checkpoints").iterdir()) == ["a", "all", "b"]
     meta = json.loads((tmp_path / "checkpoints" / "all" / "krr" / "model.json").read_text())
@@ -63,7 +63,7 @@ def test_train_prints_each_model_and_the_held_out_errors(tmp_path, capsys):
     clips = [Clip(f"{label}{i}", label, np.ones(15, bool), states=np.cumsum(0.3 * rng.normal(size=(15, 3)), axis=0),
                   handedness="unknown") for label in ("CShape", "BendedLine") for i in range(3)]
     data = save_dataset(Dataset(clips, ["CShape", "BendedLine"]), tmp_path / "d")
-    cfg = compose("train", [f"data.path={data}", "data.generate=false", "data.holdout=1", f"checkpoint_dir={tmp_path / 'ck'}",
+    cfg = compose("train", ["model=krr", f"data.path={data}", "data.generate=false", "data.holdout=1", f"checkpoint_dir={tmp_path / 'ck'}",
                             "model.params.gamma=0.1", "gesture=cshape"])
     out = train.run(cfg)
     assert list(out) == ["CShape"] and out["CShape"] == tmp_path / "ck" / "CShape" / "krr"

@@ -25,7 +25,7 @@ def state_dataset(root, labels=("ok", "other"), n=3, T=15, D=3, seed=0):
 
 
 def train_cfg(data, ckpt, *overrides):
-    return compose("train", [f"data.path={data}", "data.generate=false", "data.holdout=1", f"checkpoint_dir={ckpt}",
+    return compose("train", ["model=krr", f"data.path={data}", "data.generate=false", "data.holdout=1", f"checkpoint_dir={ckpt}",
                              "model.params.gamma=0.1", *overrides])
 
 
@@ -144,12 +144,12 @@ def test_gestures_of_two_runs_are_refused_together(trained, tmp_path, capsys):
     models = [load_model(ckpt / g / "krr") for g in ("ok", "other")]
     with pytest.raises(SmashgError, match="different training runs"):
         check_same_run(models)
-    code, _, err = run_main(rollout_cmd.main, ["--gesture", "ok,other", "--n", "1", "--steps", "2", "--no-plot",
+    code, _, err = run_main(rollout_cmd.main, ["--model", "krr", "--gesture", "ok,other", "--n", "1", "--steps", "2", "--no-plot",
                                                "--checkpoints", ckpt, "--data", data, "--out", tmp_path / "r"], capsys)
     assert code != 0 and "different training runs" in err
     assert not (tmp_path / "r").exists()
     # one gesture alone is fine
-    code, _, err = run_main(rollout_cmd.main, ["--gesture", "ok", "--n", "1", "--steps", "2", "--no-plot",
+    code, _, err = run_main(rollout_cmd.main, ["--model", "krr", "--gesture", "ok", "--n", "1", "--steps", "2", "--no-plot",
                                                "--checkpoints", ckpt, "--data", data, "--out", tmp_path / "r1"], capsys)
     assert code == 0, err
 

@@ -55,7 +55,7 @@ def test_resolve_gestures_pooled_or_not(tmp_path):
 
 
 def train_cfg(data, ckpt, *overrides):
-    return compose("train", [f"data.path={data}", "data.generate=false", "data.holdout=1", f"checkpoint_dir={ckpt}",
+    return compose("train", ["model=krr", f"data.path={data}", "data.generate=false", "data.holdout=1", f"checkpoint_dir={ckpt}",
                              "model.params.gamma=0.1", *overrides])
 
 

@@ -155,7 +155,7 @@ def test_rollout_of_a_second_order_checkpoint_gives_positions(small_krr, tmp_pat
     np.testing.assert_allclose(b.states[0, :2], x[:2], rtol=0, atol=1e-9)
     # the rollout command's library call writes hands of the dataset format, as for order 1
     out = tmp_path / "r"
-    run_rollouts(RolloutSettings("ok", n=2, steps=5, no_plot=True, checkpoints=str(tmp_path / "ckpt"),
+    run_rollouts(RolloutSettings("ok", model="krr", n=2, steps=5, no_plot=True, checkpoints=str(tmp_path / "ckpt"),
                                  data=str(small_krr / "hand"), out=str(out)), "test")
     clips = load_dataset(out / "trajectories").clips
     assert len(clips) == 2 and clips[0].keypoints.shape == (6, 21, 3) and clips[0].extra["features"].shape == (6, 63)
@@ -185,14 +185,14 @@ def test_a_starts_file_starts_a_second_order_model_at_rest(rng, tmp_path):
     fit_models(ds, ["a"], "krr", spec=None, order=2)["a"].save(tmp_path / "ckpt" / "a" / "krr")
     np.savez(tmp_path / "starts.npz", states=np.array([[0.5, -0.2, 1.0]]))  # positions only (D = 3)
     out = tmp_path / "r"
-    run_rollouts(RolloutSettings("a", n=1, sigma=0.0, steps=3, no_plot=True, checkpoints=str(tmp_path / "ckpt"),
+    run_rollouts(RolloutSettings("a", model="krr", n=1, sigma=0.0, steps=3, no_plot=True, checkpoints=str(tmp_path / "ckpt"),
                                  data=str(tmp_path / "data"), starts=str(tmp_path / "starts.npz"), out=str(out)), "test")
     clip = load_dataset(out / "trajectories").clips[0]
     assert clip.states.shape == (4, 3)
     np.testing.assert_allclose(clip.states[:2], [[0.5, -0.2, 1.0]] * 2, rtol=0, atol=1e-12)  # v = 0: the first step stays
     with pytest.raises(SmashgError, match="expects 3-D states"):
         np.savez(tmp_path / "bad.npz", states=np.zeros((1, 6)))
-        run_rollouts(RolloutSettings("a", n=1, no_plot=True, checkpoints=str(tmp_path / "ckpt"), data=str(tmp_path / "data"),
+        run_rollouts(RolloutSettings("a", model="krr", n=1, no_plot=True, checkpoints=str(tmp_path / "ckpt"), data=str(tmp_path / "data"),
                                      starts=str(tmp_path / "bad.npz"), out=str(tmp_path / "r2")), "test")
 
 

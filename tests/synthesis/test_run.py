@@ -14,7 +14,7 @@ from smashg_torch.synthesis.run import RolloutSettings, check_settings, default_
 
 def test_run_rollouts_writes_the_folder_and_returns_what_it_wrote(small_krr, tmp_path):
     out = tmp_path / "r"
-    s = RolloutSettings("ok", n=2, steps=4, delta=0.5, solver="euler", no_plot=True, checkpoints=str(small_krr / "ckpt_state"),
+    s = RolloutSettings("ok", model="krr", n=2, steps=4, delta=0.5, solver="euler", no_plot=True, checkpoints=str(small_krr / "ckpt_state"),
                         data=str(small_krr / "states"), out=str(out))
     result = run_rollouts(s, "the command line")
     assert result.out == out and not result.several and [r.gesture for r in result.runs] == ["ok"]

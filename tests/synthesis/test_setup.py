@@ -24,13 +24,14 @@ def test_load_setup_starts_from_the_checkpoints_training_clips(small_krr):
 
 
 def test_load_setup_errors_name_the_fix(small_krr):
-    with pytest.raises(SmashgError, match="train it first: python -m smashg_torch.train gesture=ok data.path=.* checkpoint_dir="):
+    with pytest.raises(SmashgError, match="train it first: python -m smashg_torch.train gesture=ok model=krr data.path=.* checkpoint_dir="):
         S.load_setup("ok", "krr", str(small_krr / "nowhere"), str(small_krr / "hand"))
     with pytest.raises(SmashgError, match="gives 66 hand features but the model has dimension 63"):
         S.load_setup("ok", "krr", str(small_krr / "ckpt_6d"), str(small_krr / "hand"))
     with pytest.raises(SmashgError, match="was trained on 4-D state trajectories, but .* holds hand keypoints"):
         S.load_setup("ok", "krr", str(small_krr / "ckpt_state"), str(small_krr / "hand"))
-    assert S.train_command("ok", "krr", S.DEFAULT_CHECKPOINTS, S.DEFAULT_DATA) == "python -m smashg_torch.train gesture=ok"
+    assert S.train_command("ok", "eflow", S.DEFAULT_CHECKPOINTS, S.DEFAULT_DATA) == "python -m smashg_torch.train gesture=ok"
+    assert S.train_command("ok", "krr", S.DEFAULT_CHECKPOINTS, S.DEFAULT_DATA) == "python -m smashg_torch.train gesture=ok model=krr"
     assert S.train_command("ok", "gp", "ck", "d") == "python -m smashg_torch.train gesture=ok model=gp data.path=d checkpoint_dir=ck"
 
 
