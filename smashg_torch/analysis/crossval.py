@@ -169,6 +169,7 @@ def cross_validate(
     rows, assignments, fit_seconds, kept, real_rows = [], [], 0.0, [], []
     user_log_dir = (trainer or {}).get("log_dir")
     with tempfile.TemporaryDirectory(prefix="smashg-evaluate-") as tmp:
+        per_fold_lines = bool(progress) and not (hasattr(sys.stderr, "isatty") and sys.stderr.isatty())
         bar = tqdm(range(n_folds), desc=f"{model_name}: folds", unit="fold", disable=None if progress else True,
                    file=sys.stderr, dynamic_ncols=True)
         try:
@@ -213,6 +214,10 @@ def cross_validate(
                             real_rows.append(V.trajectory_validity(real_kp))
                 done = [r["predicted"] == r["label"] for r in rows]
                 bar.set_postfix(accuracy=f"{np.mean(done):.0%}")
+                if per_fold_lines:  # no bar off a terminal: one line per fold, so a log shows progress
+                    print(f"{model_name}: fold {fold + 1}/{n_folds} done ({len(test_idx)} clips held out, "
+                          f"{time.perf_counter() - t0:.1f} s); recognised so far {np.mean(done):.0%} of {len(done)}",
+                          file=sys.stderr, flush=True)
         finally:
             bar.close()
     rows.sort(key=lambda r: (labels.index(r["label"]), r["name"]))

@@ -94,6 +94,15 @@ def test_generic_state_datasets_work():
     assert np.isfinite(res["overall"]["k_step"]) and res["overall"]["k_step"] >= res["overall"]["one_step"]
 
 
+def test_off_a_terminal_each_fold_prints_one_line(capsys):
+    res = cross_validate(state_dataset(), "krr", {"alpha": 0.01, "gamma": 0.1}, k=3, progress=True)  # stderr is captured: no tty
+    lines = [line for line in capsys.readouterr().err.splitlines() if line.startswith("krr: fold ")]
+    assert len(lines) == res["folds"] == 3
+    assert lines[0].startswith("krr: fold 1/3 done") and lines[-1].endswith(f"recognised so far 100% of {res['recognition']['clips']}")
+    cross_validate(state_dataset(), "krr", {"alpha": 0.01, "gamma": 0.1}, k=3, progress=False)
+    assert "fold" not in capsys.readouterr().err
+
+
 @pytest.fixture
 def likelihood_model():
     @register("test_gauss")
