@@ -3,7 +3,7 @@
 # python -m smashg_torch.evaluate model=gp folds=3 k=10     (3 folds, 10-step horizon)
 # python -m smashg_torch.evaluate data.path=my_dataset data.generate=false out=runs/evaluate/mine
 defaults:
-  - data: builtin
+  - data: camera
   - model: eflow
   - trainer: default
   - _self_

@@ -4,7 +4,7 @@
 # python -m smashg_torch.train data.path=my_dataset model.params.gamma=0.02
 # python -m smashg_torch.train +experiment=study        (configs/experiment/study.yaml)
 defaults:
-  - data: builtin
+  - data: camera          # the built-in gestures as the camera sees them (shipped); data=builtin: the noise-free generator
   - model: eflow          # the default (stable by construction); model=krr is the study's reference
   - trainer: default
   - _self_
@@ -46,7 +46,9 @@ hydra:
       Learn a dynamics model y[t+1] = y[t] + f(y[t]) per gesture on standardised
       rotation-invariant hand features (or on generic state trajectories), and save it to
       <checkpoint_dir>/<gesture>/<model>/ (model.npz, model.json, config.yaml).
-      With no data given, the built-in synthetic gestures are made in data/builtin.
+      With no data given, the shipped camera data is used (data=camera: the built-in gestures
+      rendered and read back by the shipped pose network); data=builtin makes the noise-free
+      generator's clips in data/builtin.
       gesture=all trains one model per label; pooled=true adds one "all" model fitted on
       every clip (exact krr / gp cost grows with the square of all frames: use model=rff or
       the sparse gp for it on large data).

@@ -45,7 +45,6 @@ def main(argv=None) -> int:
     from smashg_torch import GESTURES
     from smashg_torch.analysis.live import LiveSettings, load_gesture_models, run_live
     from smashg_torch.data.camera import HELD_OUT, VIDEO_SIZE, appearance_for, builtin_clip, render_video
-    from smashg_torch.live import BACKENDS
     from smashg_torch.pose.extract import make_backend
     from smashg_torch.rendering.mesh import MeshRenderer
 
@@ -54,7 +53,7 @@ def main(argv=None) -> int:
     (out / "videos").mkdir(parents=True, exist_ok=True)
     models = load_gesture_models(args.checkpoints, args.model)
     settings = LiveSettings(model_fps=next(iter(models.values())).info.get("fps", 15.0) or 15.0).check()
-    estimator = make_backend(BACKENDS["onnx"], tracking=True, device="cpu", threads=1, server=None, token=None)
+    estimator = make_backend("mediapipe", tracking=True, device="cpu", threads=1)  # live's default backend, "onnx"
     renderer = MeshRenderer(VIDEO_SIZE)
     rows = []
     try:
@@ -68,9 +67,12 @@ def main(argv=None) -> int:
                 first = report.decisions[0] if report.decisions else None
                 rows.append({"clip": clip.name, "gesture": g, "appearance": look.to_dict(), "frames": len(clip),
                              "decided": first[0] if first else None, "decision_frame": first[2] if first else None,
-                             "at": (first[2] + 1) / len(clip) if first else None})
+                             "at": (first[2] + 1) / len(clip) if first else None,
+                             "hand_found": float(np.mean([u.hand for u in report.updates])) if report.updates else 0.0,
+                             "onset": next((u.onset for u in report.updates if u.onset is not None), None)})
                 print(f"{clip.name}: {look.hand} {look.skin} {look.background} {look.lighting} -> "
-                      f"{rows[-1]['decided']} at {rows[-1]['at'] if first else '-'}", file=sys.stderr, flush=True)
+                      f"{rows[-1]['decided']} at {rows[-1]['at'] if first else '-'} (hand in {rows[-1]['hand_found']:.0%} of the frames, "
+                      f"onset {rows[-1]['onset']})", file=sys.stderr, flush=True)
     finally:
         renderer.close()
         if hasattr(estimator, "close"):
@@ -81,12 +83,19 @@ def main(argv=None) -> int:
         at = [r["at"] for r in right]
         return len(right), len(sel), float(np.mean(at)) if at else float("nan")
 
-    print(f"\n| gesture | decided correctly | at (share of the clip, mean) |\n|---|---:|---:|")
+    def found(sel):
+        return float(np.mean([r["hand_found"] for r in sel]))
+
+    def wrong(sel):
+        return sum(r["decided"] not in (None, r["gesture"]) for r in sel)
+
+    print(f"\n| gesture | decided correctly | at (share of the clip, mean) | wrong decisions | hand found (frames) |\n|---|---:|---:|---:|---:|")
     for g in GESTURES:
-        k, n, at = summary([r for r in rows if r["gesture"] == g])
-        print(f"| {g} | {k}/{n} | {at:.2f} |")
+        sel = [r for r in rows if r["gesture"] == g]
+        k, n, at = summary(sel)
+        print(f"| {g} | {k}/{n} | {at:.2f} | {wrong(sel)} | {found(sel):.0%} |")
     k, n, at = summary(rows)
-    print(f"| **all** | **{k}/{n} ({100 * k / n:.0f}%)** | **{at:.2f}** |")
+    print(f"| **all** | **{k}/{n} ({100 * k / n:.0f}%)** | **{at:.2f}** | {wrong(rows)} | {found(rows):.0%} |")
     (out / "closed_loop.json").write_text(json.dumps({"checkpoints": args.checkpoints, "model": args.model, "seed": args.seed,
                                                       "rows": rows, "correct": k, "clips": n, "mean_at": at}, indent=1))
     print(f"\n{n} held-out-appearance clips, {time.perf_counter() - t0:.0f} s; wrote {out}/closed_loop.json", file=sys.stderr)

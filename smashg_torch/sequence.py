@@ -46,7 +46,7 @@ def parse_args(argv=None):
     p.add_argument("--sigma", type=float, default=0.1, help="start noise, standardised units (default: 0.1)")
     p.add_argument("--seed", type=int, default=0, help="seed of the start noise and start clips (default: 0)")
     p.add_argument("--checkpoints", default=DEFAULT_CHECKPOINTS, help="checkpoint folder: CHECKPOINTS/<gesture>/<model>/ (default: checkpoints)")
-    p.add_argument("--data", default=DEFAULT_DATA, help=f"dataset the starts come from (default: {DEFAULT_DATA}, made if absent)")
+    p.add_argument("--data", default=DEFAULT_DATA, help=f"dataset the starts come from (default: {DEFAULT_DATA}, the shipped camera data)")
     p.add_argument("--out", default=None, help="output folder (default: see above)")
     p.add_argument("--solver", default="rk4", help=f"ODE solver: {', '.join(SOLVERS)} (default: rk4)")
     p.add_argument("--delta", type=float, default=1.0, help="time between output frames, in frames of the training data (default: 1)")

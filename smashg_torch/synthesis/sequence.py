@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import DEFAULT_MODEL
+from ..data.builtin import PACKAGE_CAMERA
 from ..data.dataset import Clip, Dataset
 from ..dynamics import GestureModel, integrate
 from ..errors import SmashgError
@@ -350,7 +351,7 @@ class SequenceSettings:
     sigma: float = 0.1
     seed: int = 0
     checkpoints: str = "checkpoints"
-    data: str = "data/builtin"
+    data: str = PACKAGE_CAMERA
     out: str | None = None
     solver: str = "rk4"
     delta: float = 1.0

@@ -30,7 +30,10 @@ from ..fileio import read_npz
 from ..labels import ALL, is_all, resolve_label
 from .instances import synthesize
 
-DEFAULT_DATA = "data/builtin"
+#: where the starts come from by default: the shipped camera data (what the shipped and the
+#: default-trained checkpoints learnt on); data/builtin (the generator) is made when named and absent
+DEFAULT_DATA = PACKAGE_CAMERA
+BUILTIN_FOLDER = "data/builtin"
 DEFAULT_CHECKPOINTS = "checkpoints"
 #: limits checked before any work, so that a typo cannot hang the command or fill the memory
 MAX_STEPS = 100_000        # default of --max-steps
@@ -56,7 +59,8 @@ def add_setup_args(p: argparse.ArgumentParser, gesture_help: str = GESTURE_HELP,
     p.add_argument("--checkpoints", default=DEFAULT_CHECKPOINTS,
                    help="checkpoint folder; the model is read from CHECKPOINTS/<gesture>/<model>/ (default: checkpoints)")
     p.add_argument("--data", default=DEFAULT_DATA,
-                   help=f"dataset folder the starts come from; the built-in data is made there if it is {DEFAULT_DATA} and absent (default: {DEFAULT_DATA})")
+                   help=f"dataset folder the starts come from (default: {DEFAULT_DATA}, the shipped camera data); "
+                        f"the generator's built-in data is made in {BUILTIN_FOLDER} if named and absent")
     p.add_argument("--out", default=None, help="output folder (default: see above)")
     p.add_argument("--max-steps", type=int, default=MAX_STEPS,
                    help=f"refuse more steps than this per trajectory (default: {MAX_STEPS})")
@@ -210,7 +214,9 @@ class Setup:
 
 def open_data(data: str) -> Dataset:
     """The dataset the starts come from; the built-in data is made if ``data`` is its folder and absent."""
-    return open_dataset(Path(data), generate=os.path.normpath(data) == os.path.normpath(DEFAULT_DATA),
+    if str(data) == PACKAGE_CAMERA:
+        return open_dataset(PACKAGE_CAMERA)
+    return open_dataset(Path(data), generate=os.path.normpath(data) == os.path.normpath(BUILTIN_FOLDER),
                         log=lambda m: print(m, file=sys.stderr))
 
 
