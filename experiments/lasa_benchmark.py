@@ -19,8 +19,10 @@ demo with the Euclidean cost, averaged along the warping path (mm per step;
 ``smashg_torch.analysis.evaluation.dtw_distance``). A rollout that leaves the numbers (inf / NaN) counts
 as diverged and as an infinite error.
 
-The baseline, computed in the same run, is the study's kernel ridge: RBF, alpha 0.1, gamma
-0.01, residual target, Euler steps of delta 1 (the study's map). The other models use their
+The baseline, computed in the same run, is kernel ridge as the study's report writes it
+(its equation 7: the residual target ``y[t+1] - y[t] = f(y[t])``; RBF, alpha 0.1, gamma 0.01,
+Euler steps of delta 1), with this project's shared-frame standardiser; the study's code
+(next-state target, a scaler fitted on the pair inputs) is ``+experiment=study``, not this. The other models use their
 ``configs/model/<name>.yaml`` parameters and ``configs/trainer/default.yaml``.
 
 Prints a markdown table (one row per model) and writes to ``--out``: ``summary.md`` (that table
@@ -200,7 +202,7 @@ def summarise(results: dict, shapes: list[str], keys: list[str], runners: dict) 
 
 
 def label(key: str) -> str:
-    return f"{BASELINE_MODEL} (study baseline)" if key == BASELINE else key
+    return f"{BASELINE_MODEL} (report eq. 7 baseline)" if key == BASELINE else key
 
 
 def summary_table(summary: dict, keys: list[str], runners: dict, failed: dict) -> str:
@@ -363,7 +365,7 @@ def main(argv=None) -> int:
     fold_text = "leave-one-demo-out (7 folds)" if args.folds == 7 else f"{args.folds} folds of the 7 demos"
     notes = (f"{len(shapes)} LASA development shape(s), 7 demos x {len(data.clips[0])} frames (every {args.every}th sample, mm); "
              f"held out: {fold_text}; training demos: fitted on all 7. DTW with Euclidean cost, mean along the path. "
-             f"Baseline: the study's kernel ridge (alpha 0.1, gamma 0.01, residual, Euler delta 1), per-shape standardiser. "
+             f"Baseline: kernel ridge as the report's equation 7 (residual target, alpha 0.1, gamma 0.01, Euler delta 1), per-shape standardiser. "
              f"Wall time {wall:.0f} s on {platform.machine()}, 1 torch thread.")
     per_shape = per_shape_table(results, shapes, keys)
     out.mkdir(parents=True, exist_ok=True)

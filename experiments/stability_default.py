@@ -1,4 +1,4 @@
-"""Stability of the default model against the study's kernel ridge: far starts, every solver and step.
+"""Stability of the default model against kernel ridge (the report's equation 7, the study's parameters): far starts, every solver and step.
 
     python experiments/stability_default.py                       (the shipped camera data, 50 starts per gesture)
     python experiments/stability_default.py --data data/builtin --starts 100

@@ -199,7 +199,7 @@ def test_benchmark_runs_on_small_files(source, tmp_path, capsys):
                        "--out", str(out), "--no-progress"])
     stdout = capsys.readouterr().out
     assert code == 0
-    assert "| krr (study baseline) | " in stdout and "| krr | " in stdout
+    assert "| krr (report eq. 7 baseline) | " in stdout and "| krr | " in stdout
     assert {p.name for p in out.iterdir()} == {"summary.md", "per_shape.csv", "results.json", "lasa_rollouts.png"}
     import json
 
