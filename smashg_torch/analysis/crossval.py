@@ -138,6 +138,7 @@ def cross_validate(
     validity: bool = True,
     order: int = 1,
     velocity_target: str = "auto",
+    jobs: int | str = 1,
 ) -> dict:
     """Cross-validate ``model_name`` on ``dataset`` (see the module docstring); returns the
     JSON-able metrics (what ``metrics.json`` holds; non-finite values as None).
@@ -150,7 +151,8 @@ def cross_validate(
     ``validity``: for hand data, the hand validity (:mod:`smashg_torch.analysis.validity`) of
     every scored rollout against its held-out clip, and of the held-out clips themselves.
     ``order``: 2 learns positions and velocities (:mod:`smashg_torch.dynamics.second_order`),
-    ``velocity_target`` what their velocity half learns.
+    ``velocity_target`` what their velocity half learns. ``jobs``: folds fitted at once in worker
+    processes (``"auto"``: one per core, at most 4); the metrics are those of ``jobs=1``.
     """
     t_start = time.perf_counter()
     fold_of, n_folds = assign_folds(dataset, folds)
@@ -159,67 +161,41 @@ def cross_validate(
 
     from tqdm.auto import tqdm
 
-    from .evaluation import clip_metrics, end_states, first_frame_rollout, horizon_errors, settling
-    from .recognition import confusion_matrix, recognise_by
+    from .recognition import confusion_matrix
     from ..features import FeatureSpec
-    from ..dynamics.fitting import fit_models
 
     spec = (spec or FeatureSpec()) if dataset.kind == "hand" else None
     labels = list(dataset.labels)
+    jobs = resolve_jobs(jobs, n_folds)
     rows, assignments, fit_seconds, kept, real_rows = [], [], 0.0, [], []
     user_log_dir = (trainer or {}).get("log_dir")
     with tempfile.TemporaryDirectory(prefix="smashg-evaluate-") as tmp:
+        job = dict(dataset=dataset, fold_of=fold_of, labels=labels, model_name=model_name, params=params, spec=spec,
+                   trainer=trainer, log_root=str(user_log_dir or tmp), standardizer=standardizer, order=order,
+                   velocity_target=velocity_target, k=k, method=method, keep=rollouts is not None, validity=validity)
         per_fold_lines = bool(progress) and not (hasattr(sys.stderr, "isatty") and sys.stderr.isatty())
-        bar = tqdm(range(n_folds), desc=f"{model_name}: folds", unit="fold", disable=None if progress else True,
-                   file=sys.stderr, dynamic_ncols=True)
+        bar = tqdm(total=n_folds, desc=f"{model_name}: folds" + (f" ({jobs} jobs)" if jobs > 1 else ""), unit="fold",
+                   disable=None if progress else True, file=sys.stderr, dynamic_ncols=True)
+        results = {}
         try:
-            for fold in bar:
-                test_idx = [i for i, f in enumerate(fold_of) if f == fold]
-                train_idx = [i for i, f in enumerate(fold_of) if f != fold]
-                settings = dict(trainer or {})
-                settings["log_dir"] = str(Path(user_log_dir or tmp) / f"fold{fold:02d}" / "{gesture}")
-                t0 = time.perf_counter()
-                models = fit_models(dataset, labels, model_name, params, spec, train_idx, trainer=settings,
-                                    standardizer=standardizer, order=order, velocity_target=velocity_target)
-                fit_seconds += time.perf_counter() - t0
-                trained = sorted({name for m in models.values() for name in m.info["train_clips"]})
-                assignments.append({"fold": fold, "held_out": sorted(dataset.clips[i].name for i in test_idx), "train": trained})
-                for i in test_idx:
-                    clip = dataset.clips[i]
-                    model = models[clip.label]
-                    row = {"name": clip.name, "label": clip.label, "fold": fold}
-                    with np.errstate(all="ignore"):  # a diverging rollout is a result (inf), not a crash
-                        t_first, traj = first_frame_rollout(model, clip)
-                        row.update(clip_metrics(model, clip, rollout_from=(t_first, traj)))
-                        row["diverged"] = not all(np.isfinite(row[key]) for key in ("rollout", "dtw", "final"))
-                        for key in ("rollout", "dtw", "final"):  # NaN here only from a rollout that blew up
-                            row[key] = float(np.inf) if np.isnan(row[key]) else row[key]
-                        ends = end_states(model, [dataset.clips[j] for j in train_idx if dataset.clips[j].label == clip.label])
-                        row.update(settling(model, clip, ends))
-                        h = horizon_errors(model, clip, k)
-                        row["k_step"] = float(h[-1])
-                        row["horizon"] = [float(v) for v in h]
-                        pred, scores = recognise_by(models, clip, method)
-                    row["predicted"] = pred
-                    row["scores"] = {g: float(s) for g, s in scores.items()}
-                    rows.append(row)
-                    if rollouts is not None or (validity and spec is not None):
-                        made = _rollout_clip(model, clip, t_first, traj, model_name, params, fold, dataset)
-                        kept.append(made)
-                        if validity and spec is not None:
-                            from . import validity as V
-
-                            real_kp = clip.keypoints[clip.mask]
-                            row["validity"] = V.trajectory_validity(made.keypoints[made.mask], model, traj, ref=real_kp)
-                            real_rows.append(V.trajectory_validity(real_kp))
-                done = [r["predicted"] == r["label"] for r in rows]
+            for fold, res in _fold_results(job, n_folds, jobs):
+                results[fold] = res
+                done = [r["predicted"] == r["label"] for f in results for r in results[f]["rows"]]
+                bar.update(1)
                 bar.set_postfix(accuracy=f"{np.mean(done):.0%}")
                 if per_fold_lines:  # no bar off a terminal: one line per fold, so a log shows progress
-                    print(f"{model_name}: fold {fold + 1}/{n_folds} done ({len(test_idx)} clips held out, "
-                          f"{time.perf_counter() - t0:.1f} s); recognised so far {np.mean(done):.0%} of {len(done)}",
-                          file=sys.stderr, flush=True)
+                    print(f"{model_name}: fold {fold + 1}/{n_folds} done ({len(res['rows'])} clips held out, "
+                          f"{res['seconds']:.1f} s); {len(results)}/{n_folds} folds, recognised so far "
+                          f"{np.mean(done):.0%} of {len(done)}", file=sys.stderr, flush=True)
         finally:
             bar.close()
+        for fold in sorted(results):  # in fold order, whatever order the jobs finished in
+            res = results[fold]
+            rows += res["rows"]
+            assignments.append(res["assignment"])
+            fit_seconds += res["fit_seconds"]
+            kept += res["kept"]
+            real_rows += res["real_rows"]
     rows.sort(key=lambda r: (labels.index(r["label"]), r["name"]))
     valid_summary = None
     if real_rows:
@@ -282,6 +258,102 @@ def _rollout_clip(model, clip, t0: int, traj: np.ndarray, model_name: str, param
         "dataset": str(dataset.root) if dataset.root else None, "train_clips": list(model.info.get("train_clips", []))})
 
 
+def resolve_jobs(jobs, n_folds: int) -> int:
+    """``jobs``: an integer >= 1, or ``"auto"`` (one per CPU core, at most 4 and the folds)."""
+    import os
+
+    if jobs in (None, "auto"):
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+        return max(1, min(cores, 4, n_folds))
+    if isinstance(jobs, bool) or not isinstance(jobs, (int, np.integer)) or jobs < 1:
+        raise ConfigError(f"jobs must be a positive integer or auto, got {jobs!r}")
+    return int(min(jobs, n_folds))
+
+
+def _fold_results(job: dict, n_folds: int, jobs: int):
+    """(fold, result) of every fold: in this process one after the other, or in ``jobs`` worker
+    processes (each on one torch thread), as they finish."""
+    if jobs == 1:
+        for fold in range(n_folds):
+            yield fold, run_fold(job, fold)
+        return
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_worker_init) as pool:
+        futures = {pool.submit(run_fold, job, fold): fold for fold in range(n_folds)}
+        try:
+            for future in as_completed(futures):
+                yield futures[future], future.result()
+        except BaseException:
+            for future in futures:
+                future.cancel()
+            raise
+
+
+def _worker_init() -> None:
+    import torch
+
+    torch.set_num_threads(1)  # the jobs share the cores: one thread each
+
+
+def run_fold(job: dict, fold: int) -> dict:
+    """Fit fold ``fold``'s models (every gesture, on the other folds' clips) and score its
+    held-out clips: their metric rows, the fold's assignment, the fit time, the scored rollouts
+    (``job["keep"]`` or validity) and the real clips' validity rows."""
+    from .evaluation import clip_metrics, end_states, first_frame_rollout, horizon_errors, settling
+    from .recognition import recognise_by
+    from ..dynamics.fitting import fit_models
+
+    t_fold = time.perf_counter()
+    dataset, fold_of, labels, spec = job["dataset"], job["fold_of"], job["labels"], job["spec"]
+    model_name, params, k, method = job["model_name"], job["params"], job["k"], job["method"]
+    test_idx = [i for i, f in enumerate(fold_of) if f == fold]
+    train_idx = [i for i, f in enumerate(fold_of) if f != fold]
+    settings = dict(job["trainer"] or {})
+    settings["log_dir"] = str(Path(job["log_root"]) / f"fold{fold:02d}" / "{gesture}")
+    t0 = time.perf_counter()
+    models = fit_models(dataset, labels, model_name, params, spec, train_idx, trainer=settings,
+                        standardizer=job["standardizer"], order=job["order"], velocity_target=job["velocity_target"])
+    fit_seconds = time.perf_counter() - t0
+    trained = sorted({name for m in models.values() for name in m.info["train_clips"]})
+    assignment = {"fold": fold, "held_out": sorted(dataset.clips[i].name for i in test_idx), "train": trained}
+    rows, kept, real_rows = [], [], []
+    for i in test_idx:
+        clip = dataset.clips[i]
+        model = models[clip.label]
+        row = {"name": clip.name, "label": clip.label, "fold": fold}
+        with np.errstate(all="ignore"):  # a diverging rollout is a result (inf), not a crash
+            t_first, traj = first_frame_rollout(model, clip)
+            row.update(clip_metrics(model, clip, rollout_from=(t_first, traj)))
+            row["diverged"] = not all(np.isfinite(row[key]) for key in ("rollout", "dtw", "final"))
+            for key in ("rollout", "dtw", "final"):  # NaN here only from a rollout that blew up
+                row[key] = float(np.inf) if np.isnan(row[key]) else row[key]
+            ends = end_states(model, [dataset.clips[j] for j in train_idx if dataset.clips[j].label == clip.label])
+            row.update(settling(model, clip, ends))
+            h = horizon_errors(model, clip, k)
+            row["k_step"] = float(h[-1])
+            row["horizon"] = [float(v) for v in h]
+            pred, scores = recognise_by(models, clip, method)
+        row["predicted"] = pred
+        row["scores"] = {g: float(s) for g, s in scores.items()}
+        rows.append(row)
+        if job["keep"] or (job["validity"] and spec is not None):
+            made = _rollout_clip(model, clip, t_first, traj, model_name, params, fold, dataset)
+            if job["keep"]:
+                kept.append(made)
+            if job["validity"] and spec is not None:
+                from . import validity as V
+
+                real_kp = clip.keypoints[clip.mask]
+                row["validity"] = V.trajectory_validity(made.keypoints[made.mask], model, traj, ref=real_kp)
+                real_rows.append(V.trajectory_validity(real_kp))
+    return {"rows": rows, "assignment": assignment, "fit_seconds": fit_seconds, "kept": kept, "real_rows": real_rows,
+            "seconds": time.perf_counter() - t_fold}
+
+
+
 def evaluate_config(cfg) -> tuple[dict, dict[str, Path]]:
     """Evaluate as the evaluate config ``cfg`` says and write the report to ``cfg.out``
     (:func:`~smashg_torch.analysis.reports.write_report`, and the rollouts to ``out/rollouts``
@@ -297,6 +369,7 @@ def evaluate_config(cfg) -> tuple[dict, dict[str, Path]]:
     check_output_folder(cfg.out, "out")
     params = OmegaConf.to_container(cfg.model.params, resolve=True) if cfg.model.get("params") is not None else {}
     check_options(cfg.model.name, params, cfg.k, cfg.recognition)
+    resolve_jobs(cfg.get("jobs", 1), 1)  # a bad jobs value is reported before any work
     trainer_settings(OmegaConf.to_container(cfg.trainer, resolve=True))
     dataset = open_dataset(cfg.data.path, cfg.data.generate, cfg.data.n_clips, cfg.data.seed)
     assign_folds(dataset, cfg.folds)  # cheap checks first: a bad folds value or too few clips
@@ -305,5 +378,5 @@ def evaluate_config(cfg) -> tuple[dict, dict[str, Path]]:
     result = cross_validate(dataset, cfg.model.name, params, spec, trainer, cfg.folds, cfg.k, cfg.recognition,
                             progress=cfg.get("progress", True), standardizer=standardizer_config(cfg),
                             rollouts=Path(cfg.out) / "rollouts" if cfg.get("rollouts", True) else None,
-                            validity=bool(cfg.get("validity", True)), **state_config(cfg))
+                            validity=bool(cfg.get("validity", True)), jobs=cfg.get("jobs", 1), **state_config(cfg))
     return result, write_report(result, cfg.out, OmegaConf.to_yaml(cfg, resolve=True))

@@ -103,6 +103,19 @@ def test_off_a_terminal_each_fold_prints_one_line(capsys):
     assert "fold" not in capsys.readouterr().err
 
 
+def test_folds_in_worker_processes_give_the_same_metrics():
+    from smashg_torch.analysis.crossval import resolve_jobs
+
+    one = cross_validate(state_dataset(), "krr", {"alpha": 0.01, "gamma": 0.1}, k=3, progress=False, jobs=1)
+    two = cross_validate(state_dataset(), "krr", {"alpha": 0.01, "gamma": 0.1}, k=3, progress=False, jobs=2)
+    for key in ("overall", "per_gesture", "recognition", "fold_assignments"):
+        assert two[key] == one[key], key
+    assert [r["name"] for r in two["clips"]] == [r["name"] for r in one["clips"]]
+    assert resolve_jobs("auto", 2) in (1, 2) and resolve_jobs(8, 3) == 3
+    with pytest.raises(SmashgError, match="jobs must be a positive integer or auto"):
+        resolve_jobs(0, 3)
+
+
 @pytest.fixture
 def likelihood_model():
     @register("test_gauss")
