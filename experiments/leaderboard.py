@@ -35,7 +35,7 @@ from smashg_torch.config import compose  # noqa: E402
 from smashg_torch.fileio import atomic_write, write_json  # noqa: E402
 
 DEFAULT_MODELS = "krr,rff,gp,node,eflow"
-DEFAULT_DATA = "data/builtin"
+DEFAULT_DATA = "package:camera"  # the built-in data as the camera sees it (shipped); data/builtin: the generator
 
 
 def parse_args(argv=None):
@@ -45,7 +45,7 @@ def parse_args(argv=None):
     p.add_argument("--folds", type=int, default=3, help="cross-validation folds (default: 3; 0 for leave-one-clip-out)")
     p.add_argument("--k", type=int, default=5, help="horizon of the k-step error (default: 5)")
     p.add_argument("--data", default=DEFAULT_DATA,
-                   help=f"dataset folder (default: {DEFAULT_DATA}, where the built-in data is made if absent; any other folder must exist)")
+                   help=f"dataset (default: {DEFAULT_DATA}, the shipped camera data; data/builtin, the generator, is made if absent; any other folder must exist)")
     p.add_argument("--out", default="runs/leaderboard", help="output folder (default: runs/leaderboard)")
     p.add_argument("overrides", nargs="*", help="extra Hydra overrides for every model, e.g. trainer.max_epochs=50")
     return p.parse_args(argv)
@@ -107,8 +107,8 @@ def main(argv=None) -> int:
     if args.folds == 1 or args.folds < 0:
         print(f"error: --folds must be 0 (leave-one-clip-out) or >= 2, got {args.folds}", file=sys.stderr)
         return 2
-    generate = Path(args.data) == Path(DEFAULT_DATA)
-    if not generate and not (Path(args.data) / "dataset.json").is_file():
+    generate = Path(args.data) == Path("data/builtin")  # the generator's data is made when named and absent
+    if not generate and args.data != "package:camera" and not (Path(args.data) / "dataset.json").is_file():
         print(f"error: {args.data}: no dataset here (no dataset.json); make one first, e.g. "
               f"python -m smashg_torch.data.lasa --out {args.data}", file=sys.stderr)
         return 2
