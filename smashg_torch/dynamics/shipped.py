@@ -5,9 +5,10 @@ trained on the built-in data as the camera sees it (``data=camera``, every clip)
 
 They live in ``smashg_torch/shipped/<gesture>/<model>/`` (package data: found from any working
 folder, also after a non-editable install). The top-level ``checkpoints/`` stays the user's:
-``rollout``, ``sequence``, ``live``, ``view`` and ``export`` read a user's own checkpoint when
-there is one, and fall back to the shipped one only when the user named no checkpoint folder
-and has trained none for that gesture -- saying so in one line.
+``rollout``, ``sequence``, ``live`` and ``export`` read a user's own checkpoint when there is
+one, and fall back to the shipped one only when the user named no checkpoint folder and has
+trained none for that gesture; ``view`` gives it to every gesture whose clips have no model in
+the folders it shows -- each saying so in one line.
 
 They are exactly what :data:`TRAIN_OVERRIDES` trains (training is deterministic on the CPU:
 fixed seeds, one thread); ``tests/dynamics/test_shipped.py`` retrains them and compares.

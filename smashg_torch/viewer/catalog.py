@@ -79,6 +79,20 @@ def _walk(root: Path):
         yield Path(here)
 
 
+def add_shipped_models(cat: Catalog) -> list[str]:
+    """Give every gesture that has clips but no model in the folders the shipped default model
+    (:mod:`smashg_torch.dynamics.shipped`); returns those gestures."""
+    from ..dynamics.shipped import shipped_folder
+
+    added = []
+    for entry in cat.entries:
+        g = entry.label
+        if g not in cat.models and g not in added and shipped_folder(g) is not None:
+            cat.models[g] = [shipped_folder(g)]
+            added.append(g)
+    return added
+
+
 def build_catalog(folders) -> Catalog:
     """Scan ``folders`` (each must be an existing folder) into a :class:`Catalog`."""
     roots = []

@@ -4,7 +4,8 @@ from __future__ import annotations
 import sys
 
 from ..errors import SmashgError
-from .catalog import build_catalog
+from .. import DEFAULT_MODEL
+from .catalog import add_shipped_models, build_catalog
 from .payload import Meshes
 from .server import ViewerServer
 
@@ -26,6 +27,11 @@ def serve(folders, host: str = "127.0.0.1", port: int = 8080, *, hand: str = "bu
         server = ViewerServer(catalog, host, port, meshes=meshes, quiet=quiet)
     except OSError as exc:
         raise SmashgError(f"cannot listen on {host}:{port}: {exc.strerror or exc}") from None
+    shipped = add_shipped_models(catalog)  # gestures without a model of the user's: the shipped default one
+    if shipped:
+        from ..dynamics.shipped import note
+
+        print(note(DEFAULT_MODEL, shipped))
     kinds = [e.kind for e in catalog.entries]
     print(f"{len(kinds)} clips ({kinds.count('real')} real, {kinds.count('synthesised')} synthesised), "
           f"models for {len(catalog.models)} gestures, from {', '.join(map(str, folders))}")

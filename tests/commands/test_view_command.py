@@ -15,12 +15,16 @@ def test_it_prints_the_address_serves_the_clips_and_stops_on_ctrl_c(viewer_folde
     p = subprocess.Popen([sys.executable, "-m", "smashg_torch.view", str(viewer_folder), "--port", "0", "--no-cache"],
                          cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        lines = [p.stdout.readline() for _ in range(2)]
-        assert "clips (12 real, 2 synthesised)" in lines[0], lines
-        assert lines[1].startswith("open http://127.0.0.1:") and lines[1].rstrip().endswith("/ in a browser (Ctrl+C to stop)")
-        url = lines[1].split()[1]
+        lines = [p.stdout.readline() for _ in range(3)]
+        # the folder has a model of ok only: the other gestures get the shipped default model, in one line
+        assert lines[0].startswith("using the shipped eflow checkpoints of 5 gestures (paper, scissors, thumbs_up, call_me"), lines
+        assert "clips (12 real, 2 synthesised)" in lines[1], lines
+        assert lines[2].startswith("open http://127.0.0.1:") and lines[2].rstrip().endswith("/ in a browser (Ctrl+C to stop)")
+        url = lines[2].split()[1]
         info = json.loads(urllib.request.urlopen(url + "api/info", timeout=30).read())
-        assert info["clips"] == 14 and info["models"] == {"ok": "ok/krr"}
+        assert info["clips"] == 14 and info["models"]["ok"] == "ok/krr"
+        assert {g: m for g, m in info["models"].items() if g != "ok"} == {
+            g: f"{g}/eflow" for g in ("paper", "scissors", "thumbs_up", "call_me", "lets_drink")}
     finally:
         p.send_signal(signal.SIGINT)
         out, err = p.communicate(timeout=30)
