@@ -2,8 +2,10 @@
 
 A learned diffeomorphism ``phi: R^D -> R^D`` maps the state ``x`` to a latent ``y = phi(x)``
 where the dynamics are linear and stable, ``dy/dt = -K (y - y*)``, with ``K`` a positive
-diagonal matrix (softplus of a learned vector) and ``y* = phi(x*)``, ``x*`` the end state
-(the mean of the training clips' last valid frames, standardised). Pulled back to ``x``:
+diagonal matrix, every rate ``K_MIN + (K_MAX - K_MIN) sigmoid(raw)`` inside [0.001, 1] per
+frame for every value of the learned ``raw`` (so it never underflows to 0), and ``y* =
+phi(x*)``, ``x*`` the end state (the mean of the training clips' last valid frames,
+standardised). Pulled back to ``x``:
 
     dx/dt = f(x) = -J_phi(x)^{-1} K (phi(x) - phi(x*)).
 
@@ -25,10 +27,18 @@ rule ``J_phi(x) dx/dt = dy/dt = -K (y - y*) = -K (phi(x) - y*)``, and ``J_phi`` 
 so ``x(t)`` solves ``dx/dt = f(x)``: it is *the* solution. ``y(t) -> y*`` exponentially (every
 ``K_ii > 0``), and ``phi^{-1}`` is continuous, so ``x(t) -> phi^{-1}(y*) = x*``. An equilibrium
 needs ``phi(x) = y*``, i.e. ``x = x*`` (``phi`` is injective). ``V(x) = |phi(x) - y*|^2`` is a
-Lyapunov function: ``dV/dt = -2 (phi - y*)^T K (phi - y*) < 0`` away from ``x*``. (A
-fixed-step solver inherits this only for small enough steps: the field's linearisation at
-``x*`` has the eigenvalues ``-K_ii``, so RK4 is stable there while ``delta K_ii < 2.78``; the
-tests check starts far outside the data with RK4 at delta 0.5, 1 and 2.)
+Lyapunov function: ``dV/dt = -2 (phi - y*)^T K (phi - y*) < 0`` away from ``x*``.
+
+**Solvers.** The fixed-step solvers are applied exactly in the latent coordinates
+(:meth:`EFlowField.solve`, used by :func:`~smashg_torch.dynamics.field.integrate`): there the
+field is linear, so the n-th step of a solver multiplies each latent distance to ``y*`` by
+``R(-delta K_ii)^n``, ``R`` its stability polynomial (Euler ``1 + z``, midpoint ``1 + z +
+z^2/2``, RK4 to ``z^4/24``; dopri5 is taken as the exact flow ``exp(-n delta K)``). With every
+``K_ii`` in [K_MIN, K_MAX], ``|R| < 1`` for every reachable parameter as long as ``delta K_MAX``
+is inside the solver's real stability interval: ``delta < 2`` (Euler, midpoint), ``delta <
+2.785`` (RK4), any ``delta`` (dopri5) -- :data:`STABILITY_LIMIT`; ``integrate`` refuses any
+other step in one line. The transient from a start ``rho`` away is bounded by
+:meth:`EFlowField.transient_bound`. ``state.order=2`` is refused (the proof is first-order).
 
 The field needs ``J_phi^{-1} v``; it is computed analytically, layer by layer in reverse: for
 one layer with input ``x`` and ``w = J^{-1} v``, ``w_a = v_a``, ``w_b = exp(-s) (v_b - C w_a)``
@@ -42,8 +52,12 @@ exp(-K j) (phi(x_t) - y*))`` for ``j = 1..k``, and the loss is the mean squared 
 predictions (plus ``velocity_weight`` times that of ``f(x_t)`` against the central finite
 difference, where the window has one). Lightning runs it
 (:func:`~smashg_torch.dynamics.lightning.train_module`, early stopping on held-out
-clips). State dimensions that never move in the training clips are held still (``f = 0``
-there, as for the neural ODE); the flow acts on the others.
+clips). The flow acts on the dimensions that move in the training clips (on their top
+principal directions, ``subspace``); every other direction -- including dimensions that never
+moved -- decays to ``x*`` at its own learned rate ``K_perp`` in the same bounds, so ``x*`` is
+the only equilibrium of the whole state. The likelihood (recognition) is a Gaussian of each
+feature's one-frame residual around the exact one-frame prediction, with the per-feature
+residual variance of the training pairs (``lik_var``, floored at :data:`LIK_VAR_FLOOR`).
 """
 from __future__ import annotations
 
@@ -381,12 +395,12 @@ def window_loss(velocity_weight: float = 0.0):
 
 
 class EFlowField(VectorField):
-    """``f(x) = -J_phi(x)^{-1} K (phi(x) - phi(x*))`` on the moving dimensions, 0 elsewhere.
+    """``f(x) = -J_phi(x)^{-1} K (phi(x) - phi(x*))`` on the moving dimensions, ``-K_perp (x - x*)`` elsewhere.
 
     Buffers: ``perm{j}`` (m,) the layer's permutation (first ``na`` entries: the conditioning
     half), ``w{j}``, ``c{j}`` the hidden layer, ``moving`` the moved dimensions, ``x_star`` (D,);
     parameters: ``ws{j}``, ``bs{j}``, ``wt{j}``, ``bt{j}`` (the heads of s and t), ``k_raw``
-    (K = softplus(k_raw)). Plain gathers, matmuls, tanh and exp only.
+    (K = :meth:`rate` of k_raw, K_perp of kp_raw). Plain gathers, matmuls, tanh and exp only.
     """
 
     def __init__(self, dim: int, m: int, sizes: list[tuple[int, int]], hidden: int, scale: float, r: int | None = None):
