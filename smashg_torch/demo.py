@@ -87,6 +87,13 @@ def run(args) -> dict:
     metrics, figures = run_demo(**vars(args))
     print(f"\nwrote {Path(args.out)}/summary.md, metrics.json and {len(figures)} figures")
     print(metrics_table(metrics))
+    d = metrics.get("default_model")
+    if d:
+        f, k = d[d["model"]], d["krr"]
+        print(f"default model {d['model']}: {100 * f['recognition']:.0f}% of {f['clips']} held-out clips recognised "
+              f"(krr {100 * k['recognition']:.0f}%); 3x-length rollouts settled {100 * f['settled_3x']:.0f}% "
+              f"(krr {100 * k['settled_3x']:.0f}%); far starts settled {100 * f['far_starts_settled']:.0f}% "
+              f"(krr {100 * k['far_starts_settled']:.0f}%)")
     return metrics
 
 

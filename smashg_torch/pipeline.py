@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
-from . import __version__
+from . import DEFAULT_MODEL, __version__
 from .analysis import plots
 from .analysis.evaluation import clip_metrics
 from .analysis.recognition import recognise
@@ -39,7 +39,7 @@ def run_demo(out, data="data/builtin", holdout: int = 2, n_synth: int = 5, steps
     holds) and the figures written."""
     t_start = time.perf_counter()
     out = Path(out)
-    bar = tqdm(total=8, bar_format="{desc:<38} {bar:20} {n_fmt}/{total_fmt} [{elapsed}]")
+    bar = tqdm(total=9, bar_format="{desc:<38} {bar:20} {n_fmt}/{total_fmt} [{elapsed}]")
     try:
         return _run(out, data, holdout, n_synth, steps, sigma, alpha, gamma, seed, render, render_backend, bar, t_start)
     finally:
@@ -113,6 +113,42 @@ def synthesis_checks(dataset, models, syn, train_idx) -> dict:
             "synthesis_recognised": float(np.mean(hits)), "per_gesture": per_gesture}
 
 
+def default_model_checks(dataset, spec, train_idx, test_idx, out: Path, seed: int = 0) -> dict:
+    """The default model (:data:`~smashg_torch.DEFAULT_MODEL`) beside kernel ridge on the same
+    split: held-out recognition (by likelihood), whether rollouts three times a held-out clip's
+    length end within the real end poses' spread, and far starts (3 standardised units from
+    the end in every feature) after 200 Euler steps of delta 1 -- against krr's."""
+    from .analysis.evaluation import end_states, settling
+    from .analysis.recognition import recognise_by
+    from .dynamics import integrate
+
+    flows = fit_models(dataset, list(dataset.labels), DEFAULT_MODEL, None, spec, train_idx, trainer={"progress": False})
+    krr = fit_models(dataset, list(dataset.labels), "krr", None, spec, train_idx)
+    for g, m in flows.items():
+        m.save(out / "checkpoints" / g / DEFAULT_MODEL)
+    held = [dataset.clips[i] for i in test_idx]
+    rng = np.random.default_rng(seed)
+    result = {"model": DEFAULT_MODEL}
+    for name, models in ((DEFAULT_MODEL, flows), ("krr", krr)):
+        method = "likelihood" if name == DEFAULT_MODEL else "one_step"
+        hits = [recognise_by(models, c, method)[0] == c.label for c in held]
+        settled, far = [], []
+        for g, m in models.items():
+            train = [dataset.clips[i] for i in train_idx if dataset.clips[i].label == g]
+            ends = end_states(m, train)
+            settled += [(lambda r: r["end_long"] <= r["end_spread"])(settling(m, c, ends)) for c in held if c.label == g]
+            end = ends.mean(axis=0)
+            radius = float(np.linalg.norm(ends - end, axis=1).max())
+            z0 = m.standardizer.pin(end + 3.0 * rng.normal(size=(20, m.dim)))
+            with np.errstate(all="ignore"):
+                z = integrate(m.field(), z0, steps=200, delta=1.0, solver="euler").numpy()[:, -1]
+            far += list(np.nan_to_num(np.linalg.norm(z - end, axis=1), nan=np.inf) <= radius)
+        result[name] = {"recognition": float(np.mean(hits)) if hits else float("nan"), "clips": len(held),
+                        "settled_3x": float(np.mean(settled)) if settled else float("nan"),
+                        "far_starts_settled": float(np.mean(far))}
+    return result
+
+
 def _stage(bar, text):
     bar.set_description(text)
     bar.update(1)
@@ -184,6 +220,9 @@ def _run(out: Path, data, holdout, n_synth, steps, sigma, alpha, gamma, seed, re
     accuracy = float(np.mean([a == b for a, b in recog])) if recog else float("nan")
     validity = synthesis_checks(dataset, models, syn, train_idx) if spec is not None else None
 
+    _stage(bar, f"the default model ({DEFAULT_MODEL})")
+    default = default_model_checks(dataset, spec, train_idx, test_idx, out, seed)
+
     _stage(bar, f"rendering {2 * len(render)} videos" if render else "rendering skipped")
     rendering = None
     if render:
@@ -205,6 +244,7 @@ def _run(out: Path, data, holdout, n_synth, steps, sigma, alpha, gamma, seed, re
         "mean": {k: float(np.mean([v[k] for v in per_gesture.values()])) for k in next(iter(per_gesture.values())) if k != "clips"} if per_gesture else {},
         "recognition": {"accuracy": accuracy, "clips": len(recog), "pairs": recog},
         "validity": validity,
+        "default_model": default,
         "rendering": rendering,
         "wall_seconds": wall,
         "machine": f"{platform.machine()}, {platform.python_version()}",
@@ -250,6 +290,28 @@ The recogniser assigns {100 * v["synthesis_recognised"]:.0f}% of the syntheses t
 """
 
 
+def default_markdown(d: dict | None) -> str:
+    """The summary's section on the default model against kernel ridge (same split)."""
+    if not d:
+        return ""
+    name, rows = d["model"], []
+    for key, label in ((name, f"{name} (the default)"), ("krr", "krr (the study's)")):
+        m = d[key]
+        rows.append(f"| {label} | {100 * m['recognition']:.0f}% | {100 * m['settled_3x']:.0f}% | {100 * m['far_starts_settled']:.0f}% |")
+    return f"""
+## The default model
+
+The same split, the default model ({name}: stable by construction, every start converges to the
+gesture's end; recognition by likelihood) beside kernel ridge: held-out clips recognised;
+rollouts three times a held-out clip's length that end within the real end poses' spread;
+starts 3 standardised units from the end (20 per gesture) that are there after 200 Euler steps.
+
+| model | recognised | 3x-length rollouts settled | far starts settled |
+|---|---:|---:|---:|
+{chr(10).join(rows)}
+"""
+
+
 def summary_markdown(metrics: dict, figures: list[Path], out: Path) -> str:
     """summary.md: the settings, the held-out errors, recognition, validity, the figures and videos."""
     r = metrics["recognition"]
@@ -280,7 +342,7 @@ at matching times; *final pose*: at the last frame; *DTW*: after dynamic time wa
 
 Recognition (each held-out clip assigned to the gesture model with the lowest one-step
 error): {r['accuracy'] * 100:.0f}% of {r['clips']} clips.
-{validity_markdown(metrics.get("validity"))}
+{validity_markdown(metrics.get("validity"))}{default_markdown(metrics.get("default_model"))}
 ## Figures
 
 {figs}

@@ -58,6 +58,12 @@ def test_demo_end_to_end(small_data, tmp_path):
     videos = sorted(p.name for p in (out / "videos").iterdir())
     assert videos == ["ok_real.mp4", "ok_synth.mp4", "thumbs_up_real.mp4", "thumbs_up_synth.mp4"]
     assert metrics["rendering"]["frames"] > 4 * 20 and "ok_synth.mp4" in (out / "summary.md").read_text()
+    # the default model beside krr: its every far start and long rollout settles, krr's do not
+    d = metrics["default_model"]
+    assert d["model"] == "eflow" and d["eflow"]["far_starts_settled"] == 1.0 and d["eflow"]["settled_3x"] == 1.0
+    assert d["krr"]["far_starts_settled"] < 1.0 and 0.0 <= d["eflow"]["recognition"] <= 1.0 and d["eflow"]["clips"] == 6
+    assert (out / "checkpoints" / "ok" / "eflow" / "model.json").is_file() and "## The default model" in (out / "summary.md").read_text()
+    assert "default model eflow:" in r.stdout
 
 
 def test_demo_rejects_an_unknown_gesture_to_render(small_data, tmp_path):
