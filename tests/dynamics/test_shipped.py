@@ -27,8 +27,8 @@ def test_retraining_gives_the_shipped_checkpoints(tmp_path):
     for g in GESTURES:
         new, old = read_npz(tmp_path / "ck" / g / DEFAULT_MODEL / "model.npz"), read_npz(SHIPPED_DIR / g / DEFAULT_MODEL / "model.npz")
         assert sorted(new) == sorted(old), g
-        for key in old:
-            np.testing.assert_array_equal(new[key], old[key], err_msg=f"{g}: {key}")
+        for key in old:  # equal here; the tolerance only forgives another CPU's last digits
+            np.testing.assert_allclose(new[key], old[key], rtol=1e-7, atol=1e-10, err_msg=f"{g}: {key}")
 
 
 @pytest.mark.parametrize("gesture,index", [("thumbs_up", 4), ("scissors", 7)])
