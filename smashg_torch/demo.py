@@ -36,6 +36,8 @@ def parse_args(argv=None):
     p.add_argument("--render", default="all",
                    help="render one real and one synthesised clip per gesture to video: 'all' (default), 'none', "
                         "or a comma-separated list of gestures")
+    p.add_argument("--no-default-model", dest="default_model", action="store_false",
+                   help="skip the default model's stage (eflow trained beside kernel ridge on the same split, ~15 s)")
     p.add_argument("--render-backend", default="auto", choices=("auto", "egl", "osmesa", "matplotlib"),
                    help="renderer (default: auto, the first of egl, osmesa, matplotlib that works)")
     args = p.parse_args(argv)

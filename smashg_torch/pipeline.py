@@ -33,7 +33,7 @@ from .synthesis import first_valid, rollout, synthesize
 
 def run_demo(out, data="data/builtin", holdout: int = 2, n_synth: int = 5, steps: int = 30, sigma: float = 0.1,
              alpha: float = 0.1, gamma: float = 0.01, seed: int = 0, render: str = "all",
-             render_backend: str = "auto") -> tuple[dict, list[Path]]:
+             render_backend: str = "auto", default_model: bool = True) -> tuple[dict, list[Path]]:
     """Run the demo into folder ``out`` (see the module docstring; the settings are those of
     ``python -m smashg_torch.demo``, already checked); returns the metrics (what metrics.json
     holds) and the figures written."""
@@ -41,7 +41,8 @@ def run_demo(out, data="data/builtin", holdout: int = 2, n_synth: int = 5, steps
     out = Path(out)
     bar = tqdm(total=9, bar_format="{desc:<38} {bar:20} {n_fmt}/{total_fmt} [{elapsed}]")
     try:
-        return _run(out, data, holdout, n_synth, steps, sigma, alpha, gamma, seed, render, render_backend, bar, t_start)
+        return _run(out, data, holdout, n_synth, steps, sigma, alpha, gamma, seed, render, render_backend, bar, t_start,
+                    default_model)
     finally:
         bar.close()  # ends the bar's line, so an error message starts on a line of its own
 
@@ -154,7 +155,8 @@ def _stage(bar, text):
     bar.update(1)
 
 
-def _run(out: Path, data, holdout, n_synth, steps, sigma, alpha, gamma, seed, render_choice, backend, bar, t_start):
+def _run(out: Path, data, holdout, n_synth, steps, sigma, alpha, gamma, seed, render_choice, backend, bar, t_start,
+         with_default: bool = True):
     bar.set_description("loading data")
     dataset = open_dataset(data, generate=True, seed=seed, log=lambda m: tqdm.write(m))
     spec = FeatureSpec() if dataset.kind == "hand" else None
@@ -220,8 +222,8 @@ def _run(out: Path, data, holdout, n_synth, steps, sigma, alpha, gamma, seed, re
     accuracy = float(np.mean([a == b for a, b in recog])) if recog else float("nan")
     validity = synthesis_checks(dataset, models, syn, train_idx) if spec is not None else None
 
-    _stage(bar, f"the default model ({DEFAULT_MODEL})")
-    default = default_model_checks(dataset, spec, train_idx, test_idx, out, seed)
+    _stage(bar, f"the default model ({DEFAULT_MODEL})" if with_default else "the default model: skipped")
+    default = default_model_checks(dataset, spec, train_idx, test_idx, out, seed) if with_default and test_idx else None
 
     _stage(bar, f"rendering {2 * len(render)} videos" if render else "rendering skipped")
     rendering = None

@@ -37,7 +37,7 @@ def no_motion_errors(root, holdout):
 def test_demo_end_to_end(small_data, tmp_path):
     out = tmp_path / "demo"
     r = run_module(["smashg_torch.demo", "--out", str(out), "--data", str(small_data), "--holdout", "1", "--n-synth", "3",
-             "--render", "ok,thumbs-up"], tmp_path)
+             "--render", "ok,thumbs-up", "--no-default-model"], tmp_path)
     assert r.returncode == 0, r.stderr
     metrics = json.loads((out / "metrics.json").read_text())
     assert set(metrics["per_gesture"]) == {"paper", "scissors", "thumbs_up", "ok", "call_me", "lets_drink"}
@@ -58,12 +58,25 @@ def test_demo_end_to_end(small_data, tmp_path):
     videos = sorted(p.name for p in (out / "videos").iterdir())
     assert videos == ["ok_real.mp4", "ok_synth.mp4", "thumbs_up_real.mp4", "thumbs_up_synth.mp4"]
     assert metrics["rendering"]["frames"] > 4 * 20 and "ok_synth.mp4" in (out / "summary.md").read_text()
-    # the default model beside krr: its every far start and long rollout settles, krr's do not
-    d = metrics["default_model"]
-    assert d["model"] == "eflow" and d["eflow"]["far_starts_settled"] == 1.0 and d["eflow"]["settled_3x"] == 1.0
-    assert d["krr"]["far_starts_settled"] < 1.0 and 0.0 <= d["eflow"]["recognition"] <= 1.0 and d["eflow"]["clips"] == 6
-    assert (out / "checkpoints" / "ok" / "eflow" / "model.json").is_file() and "## The default model" in (out / "summary.md").read_text()
-    assert "default model eflow:" in r.stdout
+    assert metrics["default_model"] is None  # --no-default-model
+
+
+def test_the_demos_default_model_stage_settles_where_krr_does_not(small_data, tmp_path):
+    """The stage the demo runs (without --no-default-model), on two gestures of the small data."""
+    from smashg_torch.data import load_dataset
+    from smashg_torch.data.dataset import Dataset
+    from smashg_torch.features import FeatureSpec, split_holdout
+    from smashg_torch.pipeline import default_markdown, default_model_checks
+
+    full = load_dataset(small_data)
+    two = Dataset([c for c in full.clips if c.label in ("paper", "thumbs_up")], ["paper", "thumbs_up"])
+    train_idx, test_idx = split_holdout(two, 1)
+    d = default_model_checks(two, FeatureSpec(), train_idx, test_idx, tmp_path)
+    assert d["model"] == "eflow" and d["eflow"]["clips"] == 2
+    assert d["eflow"]["far_starts_settled"] == 1.0 and d["eflow"]["settled_3x"] == 1.0
+    assert d["krr"]["far_starts_settled"] < 1.0
+    assert (tmp_path / "checkpoints" / "paper" / "eflow" / "model.json").is_file()
+    assert "| eflow (the default) | " in default_markdown(d)
 
 
 def test_demo_rejects_an_unknown_gesture_to_render(small_data, tmp_path):
