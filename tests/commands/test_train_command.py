@@ -26,7 +26,7 @@ def test_train_one_gesture_writes_a_checkpoint(small_data, tmp_path):
     assert not (tmp_path / "checkpoints" / "paper").exists()
 
 
-@pytest.mark.parametrize("args,message", [
+CASES = [
     (["gesture=wave"], "unknown gesture 'wave'"),
     (["data.path=nowhere", "data.generate=false"], "nowhere: dataset not found"),
     (["model=krr", "model.params.alpha=-1"], "alpha must be positive"),
@@ -34,12 +34,28 @@ def test_train_one_gesture_writes_a_checkpoint(small_data, tmp_path):
     (["data.holdout=4"], "cannot hold out 4"),
     (["model=bogus"], "unknown model 'bogus'; available: "),
     (["trainer.nonsense=1"], "nonsense"),
-])
-def test_train_bad_input_is_one_clear_line(small_data, tmp_path, args, message):
+]
+
+
+@pytest.mark.parametrize("args,message", [CASES[0], CASES[5]])
+def test_train_bad_input_is_one_clear_line_from_the_shell(small_data, tmp_path, args, message):
     r = run_module(["smashg_torch.train", f"data.path={small_data}", *args], tmp_path)
     assert r.returncode == 2
     assert message in r.stderr and "Traceback" not in r.stderr
     assert r.stderr.strip().count("\n") == 0
+    assert not (tmp_path / "checkpoints").exists()
+
+
+@pytest.mark.parametrize("args,message", CASES)
+def test_train_bad_input_is_one_clear_line(small_data, tmp_path, monkeypatch, capsys, args, message):
+    """The same checks in this process (the shell's exit path is the one above)."""
+    from conftest import run_main
+    from test_bad_input_train import in_process
+
+    monkeypatch.chdir(tmp_path)
+    code, _, err = run_main(in_process("train", train), [f"data.path={small_data}", *args], capsys)
+    assert code == 2 and message in err and "Traceback" not in err
+    assert err.strip().count("\n") == 0
     assert not (tmp_path / "checkpoints").exists()
 
 
