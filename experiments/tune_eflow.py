@@ -5,7 +5,7 @@
 
 ``inner``: the tuning score of each eflow parameter set (JSON, over the model's defaults):
 demo 0 of every shape is never used; demos 1-4 train and 5-6 are scored (with LASA_SPLITS=2
-also 3-6 train and 1-2 are scored). ``loo``: leave-one-demo-out over all 7 demos of each shape, eflow (the given
+also 3-6 train and 1-2 are scored; LASA_HALF=a or b: every other development shape only). ``loo``: leave-one-demo-out over all 7 demos of each shape, eflow (the given
 parameters over the defaults) against the baseline kernel ridge (alpha 0.1, gamma 0.01,
 residual target, Euler steps of 1); held-out and on-training DTW.
 
@@ -31,6 +31,12 @@ LASA_DIR = os.environ.get("LASA_DIR") or None  # None: the installed pylasadatas
 SHAPES = ("BendedLine", "CShape", "GShape", "JShape", "Khamesh", "LShape", "Leaf_2", "Line", "Multi_Models_2",
           "Multi_Models_3", "NShape", "PShape", "Saeghe", "Sharpc", "Snake", "Spoon", "Trapezoid", "WShape",
           "Zshape", "heee")
+#: LASA_HALF=a|b: only every other development shape (a: the 1st, 3rd, ...; b: the others), so
+#: that a choice made on one half can be scored on the other (nested by shape)
+HALF = os.environ.get("LASA_HALF")
+if HALF not in (None, "", "a", "b"):
+    raise SystemExit(f"LASA_HALF must be a or b, got {HALF!r}")
+SHAPES_USED = SHAPES if not HALF else SHAPES[0::2] if HALF == "a" else SHAPES[1::2]
 KRR = {"alpha": 0.1, "gamma": 0.01, "kernel": "rbf", "target": "residual"}
 #: (train demos, scored demos); LASA_SPLITS=2 adds the second (the 2-core machine was too busy for it)
 INNER = [((1, 2, 3, 4), (5, 6)), ((3, 4, 5, 6), (1, 2))][: int(os.environ.get("LASA_SPLITS", "1"))]
@@ -81,7 +87,7 @@ def score(model, params, train, test):
 def inner(configs: list[dict]) -> None:
     for cfg in configs:
         t0, per_shape = time.time(), []
-        for name in SHAPES:
+        for name in SHAPES_USED:
             demos = load_shape(name)
             errs = []
             for tr, te in INNER:
@@ -96,7 +102,7 @@ def loo(cfg: dict) -> None:
     """Held-out demos: LASA_FOLDS (comma-separated demo indices; default all 7)."""
     folds = os.environ.get("LASA_FOLDS")
     rows, fit_times = [], []
-    for name in SHAPES:
+    for name in SHAPES_USED:
         demos = load_shape(name)
         r = {m: {"held": [], "train": []} for m in ("krr", "eflow")}
         for k in (range(len(demos)) if not folds else [int(v) for v in folds.split(",")]):
@@ -114,7 +120,7 @@ def loo(cfg: dict) -> None:
               f"eflow held {row['eflow']['held']:6.2f} train {row['eflow']['train']:6.2f}", flush=True)
     mean = {m: {s: float(np.mean([row[m][s] for row in rows])) for s in ("held", "train")}
             for m in ("krr", "eflow")}
-    print(json.dumps({"params": cfg, "folds": folds or "all", "mean_over_20_shapes": mean,
+    print(json.dumps({"params": cfg, "folds": folds or "all", "shapes": len(SHAPES_USED), "mean_over_shapes": mean,
                       "ratio_held": mean["eflow"]["held"] / mean["krr"]["held"],
                       "ratio_train": mean["eflow"]["train"] / mean["krr"]["train"],
                       "eflow_fit_seconds_median": float(np.median(fit_times))}, indent=1))
