@@ -79,12 +79,16 @@ def test_the_demos_default_model_stage_settles_where_krr_does_not(small_data, tm
     assert "| eflow (the default) | " in default_markdown(d)
 
 
-def test_demo_rejects_an_unknown_gesture_to_render(small_data, tmp_path):
-    r = run_module(["smashg_torch.demo", "--out", str(tmp_path / "o"), "--data", str(small_data), "--render", "wave"], tmp_path)
-    assert r.returncode == 2 and "unknown gesture(s) wave" in r.stderr
+def test_demo_rejects_an_unknown_gesture_to_render(small_data, tmp_path, capsys):
+    from conftest import run_main
+    from smashg_torch import demo
+
+    code, _, err = run_main(demo.main, ["--out", tmp_path / "o", "--data", small_data, "--render", "wave"], capsys)
+    assert code == 2 and "unknown gesture(s) wave" in err and "Traceback" not in err
 
 
 def test_demo_refuses_a_folder_that_is_not_a_dataset(tmp_path):
+    """From the shell: one error, exit 2, nothing written."""
     (tmp_path / "junk").mkdir()
     (tmp_path / "junk" / "file.txt").write_text("x")
     r = run_module(["smashg_torch.demo", "--out", str(tmp_path / "o"), "--data", str(tmp_path / "junk")], tmp_path)

@@ -56,11 +56,22 @@ def one_clip_gesture(tmp_path_factory):
     (["folds=1"], "folds must be an integer from 2 to 3"),
     (["DATA"], "gesture 'b' has 1 clip; cross-validation needs at least 2"),
 ])
-def test_command_bad_input_is_one_clear_line(small_data, one_clip_gesture, tmp_path, args, message):
+def test_command_bad_input_is_one_clear_line(small_data, one_clip_gesture, tmp_path, monkeypatch, capsys, args, message):
+    from conftest import run_main
+    from test_bad_input_train import in_process
+
+    from smashg_torch import evaluate
+
     data = one_clip_gesture if args == ["DATA"] else small_data
     args = [] if args == ["DATA"] else args
-    r = run(["-m", "smashg_torch.evaluate", f"data.path={data}", "data.generate=false", f"out={tmp_path / 'out'}", *args], tmp_path)
-    assert r.returncode == 2, r.stderr
-    assert message in r.stderr and "Traceback" not in r.stderr
-    assert r.stderr.strip().count("\n") == 0
+    argv = [f"data.path={data}", "data.generate=false", f"out={tmp_path / 'out'}", *args]
+    if args == ["model=nosuch"]:  # this one from the shell
+        r = run(["-m", "smashg_torch.evaluate", *argv], tmp_path)
+        code, err = r.returncode, r.stderr
+    else:
+        monkeypatch.chdir(tmp_path)
+        code, _, err = run_main(in_process("evaluate", evaluate), argv, capsys)
+    assert code == 2, err
+    assert message in err and "Traceback" not in err
+    assert err.strip().count("\n") == 0
     assert list(tmp_path.iterdir()) == []
