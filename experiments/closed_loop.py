@@ -89,7 +89,7 @@ def main(argv=None) -> int:
     def wrong(sel):
         return sum(r["decided"] not in (None, r["gesture"]) for r in sel)
 
-    print(f"\n| gesture | decided correctly | at (share of the clip, mean) | wrong decisions | hand found (frames) |\n|---|---:|---:|---:|---:|")
+    print("\n| gesture | decided correctly | at (share of the clip, mean) | wrong decisions | hand found (frames) |\n|---|---:|---:|---:|---:|")
     for g in GESTURES:
         sel = [r for r in rows if r["gesture"] == g]
         k, n, at = summary(sel)

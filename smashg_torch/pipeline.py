@@ -137,7 +137,10 @@ def default_model_checks(dataset, spec, train_idx, test_idx, out: Path, seed: in
         for g, m in models.items():
             train = [dataset.clips[i] for i in train_idx if dataset.clips[i].label == g]
             ends = end_states(m, train)
-            settled += [(lambda r: r["end_long"] <= r["end_spread"])(settling(m, c, ends)) for c in held if c.label == g]
+            for c in held:
+                if c.label == g:
+                    s = settling(m, c, ends)
+                    settled.append(s["end_long"] <= s["end_spread"])
             end = ends.mean(axis=0)
             radius = float(np.linalg.norm(ends - end, axis=1).max())
             z0 = m.standardizer.pin(end + 3.0 * rng.normal(size=(20, m.dim)))

@@ -49,7 +49,6 @@ keeps up with the models' rate (the shipped one takes about 10 ms a frame on one
 from __future__ import annotations
 
 import math
-import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -280,10 +279,10 @@ def load_gesture_models(folder, model: str = DEFAULT_MODEL) -> dict[str, Gesture
     """Every ``<folder>/<gesture>/<model>/`` checkpoint, by gesture (a clear error if none)."""
     from ..dynamics.base import load_model
 
-    from ..dynamics.shipped import SHIPPED_DIR, say, shipped_gestures
+    from ..dynamics.shipped import SHIPPED_DIR, is_user_dir, say, shipped_gestures
 
     root = Path(folder)
-    if os.path.normpath(root) == "checkpoints" and not any(  # the default folder, with none of the user's own
+    if is_user_dir(root) and not any(  # the default folder, with none of the user's own
             (p / model / "model.json").is_file() for p in (root.iterdir() if root.is_dir() else ())) \
             and len(shipped_gestures(model)) >= 2:
         gestures = shipped_gestures(model)

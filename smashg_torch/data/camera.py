@@ -60,8 +60,6 @@ GENERATOR = "smashg_torch.data.camera"
 GENERATOR_VERSION = 1
 #: the shipped dataset (package data)
 CAMERA_DATA = Path(__file__).resolve().parents[1] / "camera_data"
-#: the dataset path that names it (``data.path``, ``--data``)
-from .builtin import PACKAGE_CAMERA as PACKAGE_PATH  # noqa: E402  (one spelling)
 #: the webcam: frame size and focal length (pixels)
 VIDEO_SIZE = (640, 480)
 FOCAL_PX = 520.0

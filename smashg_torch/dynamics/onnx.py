@@ -459,9 +459,9 @@ def find_checkpoint(checkpoints, gesture: str, model: str = DEFAULT_MODEL) -> Pa
     label = hits[0] if hits else str(gesture).strip()
     folder = root / label / model
     if not (folder / "model.json").is_file() or not (folder / "model.npz").is_file():
-        from .shipped import say, shipped_folder
+        from .shipped import fallback_folder, say
 
-        shipped = shipped_folder(label, model) if os.path.normpath(root) == "checkpoints" else None
+        shipped = fallback_folder(root, label, model)
         if shipped is not None:  # the default folder holds none of the user's own: the shipped one
             say(model, [label])
             return shipped

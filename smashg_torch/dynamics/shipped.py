@@ -15,6 +15,7 @@ fixed seeds, one thread); ``tests/dynamics/test_shipped.py`` retrains them and c
 """
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -24,6 +25,8 @@ from .. import DEFAULT_MODEL, GESTURES
 SHIPPED_DIR = Path(__file__).resolve().parents[1] / "shipped"
 #: the ``train`` overrides that make them (``python -m smashg_torch.train`` plus these)
 TRAIN_OVERRIDES = ("data=camera", "gesture=all", "data.holdout=0", "trainer.progress=false")
+#: the folder a user's own training goes to (``train``'s ``checkpoint_dir``), relative to the working folder
+USER_DIR = "checkpoints"
 #: the line a command prints when it falls back to them
 NOTE = ("using the shipped {model} checkpoint{s} of {what} (trained on the built-in camera data; "
         "python -m smashg_torch.train writes your own to checkpoints/)")
@@ -35,6 +38,17 @@ def shipped_folder(gesture: str, model: str = DEFAULT_MODEL) -> Path | None:
         return None
     folder = SHIPPED_DIR / gesture / model
     return folder if (folder / "model.json").is_file() else None
+
+
+def is_user_dir(checkpoints) -> bool:
+    """``checkpoints`` is the default folder, :data:`USER_DIR` (so the user named none)."""
+    return os.path.normpath(checkpoints) == USER_DIR
+
+
+def fallback_folder(checkpoints, gesture: str, model: str = DEFAULT_MODEL) -> Path | None:
+    """The shipped checkpoint to use for ``gesture`` when ``<checkpoints>/<gesture>/<model>`` has
+    none: only if ``checkpoints`` is the default folder; None otherwise or if none is shipped."""
+    return shipped_folder(gesture, model) if is_user_dir(checkpoints) else None
 
 
 def shipped_gestures(model: str = DEFAULT_MODEL) -> list[str]:

@@ -20,7 +20,7 @@ import numpy as np
 
 from .. import DEFAULT_MODEL
 from ..data.builtin import PACKAGE_CAMERA, open_dataset
-from ..dynamics.shipped import say as say_shipped, shipped_folder
+from ..dynamics.shipped import USER_DIR, fallback_folder, say as say_shipped
 from ..data.dataset import Clip, Dataset
 from ..dynamics import SOLVERS, GestureModel, load_model, model_class
 from ..errors import ConfigError, SmashgError
@@ -34,7 +34,7 @@ from .instances import synthesize
 #: default-trained checkpoints learnt on); data/builtin (the generator) is made when named and absent
 DEFAULT_DATA = PACKAGE_CAMERA
 BUILTIN_FOLDER = "data/builtin"
-DEFAULT_CHECKPOINTS = "checkpoints"
+DEFAULT_CHECKPOINTS = USER_DIR
 #: limits checked before any work, so that a typo cannot hang the command or fill the memory
 MAX_STEPS = 100_000        # default of --max-steps
 MAX_N = 100_000            # trajectories / starts
@@ -214,8 +214,6 @@ class Setup:
 
 def open_data(data: str) -> Dataset:
     """The dataset the starts come from; the built-in data is made if ``data`` is its folder and absent."""
-    if str(data) == PACKAGE_CAMERA:
-        return open_dataset(PACKAGE_CAMERA)
     return open_dataset(Path(data), generate=os.path.normpath(data) == os.path.normpath(BUILTIN_FOLDER),
                         log=lambda m: print(m, file=sys.stderr))
 
@@ -231,15 +229,12 @@ def load_setup(gesture: str, model_name: str, checkpoints: str, data: str, datas
         raise SmashgError(f"{path} has no clip of gesture {g!r} to start from")
     folder = Path(checkpoints) / g / model_name
     if not (folder / "model.json").is_file():
-        shipped = shipped_folder(g, model_name) if os.path.normpath(checkpoints) == DEFAULT_CHECKPOINTS else None
+        shipped = fallback_folder(checkpoints, g, model_name)
         if shipped is None:
             raise SmashgError(f"no trained {model_name!r} model for gesture {g!r} in {folder}; "
                               f"train it first: {train_command(g, model_name, checkpoints, data)}")
         folder = shipped
         say_shipped(model_name, [g])
-        if os.path.normpath(data) == os.path.normpath(DEFAULT_DATA):  # starts as the shipped model saw its clips
-            dataset = open_dataset(PACKAGE_CAMERA)
-            pool = dataset.by_label(g)
     model = load_model(folder)
     if model.dynamics.name != model_name:
         raise SmashgError(f"{folder} holds a {model.dynamics.name!r} model, not {model_name!r}")

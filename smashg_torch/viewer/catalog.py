@@ -87,8 +87,9 @@ def add_shipped_models(cat: Catalog) -> list[str]:
     added = []
     for entry in cat.entries:
         g = entry.label
-        if g not in cat.models and g not in added and shipped_folder(g) is not None:
-            cat.models[g] = [shipped_folder(g)]
+        shipped = shipped_folder(g) if g not in cat.models else None
+        if shipped is not None:
+            cat.models[g] = [shipped]
             added.append(g)
     return added
 
