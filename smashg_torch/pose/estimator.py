@@ -15,6 +15,14 @@ from the previous landmarks (:func:`.crop.rect_from_landmarks`); when the presen
 drops below ``min_presence`` the hand is dropped and the palm detector runs again on the
 same frame. Call :meth:`MediaPipeHands.reset` between unrelated clips.
 
+Small hands (``tile_search``): the palm detector sees the whole frame at 192 pixels, so a hand
+far from the camera (a fist under about 60 pixels in a 640x480 frame) is too small for it.
+When it finds no palm in the whole frame, it looks again in overlapping tiles, each
+``1.25 / tile_search`` of the frame's width and height on a ``(tile_search + 1)``-square grid,
+so a palm is seen at about ``tile_search`` times its size: on a video (tracking) one tile per
+frame without a hand, in turn (the cost of a second detection, not nine; a far hand is found
+within a grid's worth of frames), on a single image (no tracking) every tile at once.
+
 The ONNX files are converted from MediaPipe 0.10.21 by ``tools/convert_mediapipe.py`` and
 ship in ``smashg_torch/pose/models/`` (Apache-2.0, see ``LICENSE-mediapipe.md`` there).
 """
@@ -138,6 +146,8 @@ class MediaPipeHands:
     model_dir: folder holding the .onnx files (default: the ones shipped with the package).
     num_threads: onnxruntime intra-op threads (default: onnxruntime's choice, one per core;
         on a CPU busy with other work, 1 is often faster).
+    tile_search: zoom of the tiles searched when the whole frame shows no palm (see the module
+        docstring); 0 turns the search off.
     """
 
     def __init__(
@@ -152,7 +162,12 @@ class MediaPipeHands:
         nms_iou: float = 0.3,
         model_dir=None,
         num_threads: int | None = None,
+        tile_search: int = 2,
     ):
+        if not isinstance(tile_search, int) or isinstance(tile_search, bool) or tile_search < 0:
+            raise ConfigError(f"tile_search must be an integer >= 0 (0: off), got {tile_search!r}")
+        self.tile_search = tile_search
+        self._next_tile = 0
         if landmark_model not in LANDMARK_MODELS:
             raise ConfigError(f"landmark_model must be one of {sorted(LANDMARK_MODELS)}, got {landmark_model!r}")
         model_dir = Path(model_dir) if model_dir is not None else MODEL_DIR
@@ -181,6 +196,28 @@ class MediaPipeHands:
     def reset(self) -> None:
         """Forget the tracked hands (the next frame runs the palm detector)."""
         self._tracked = []
+        self._next_tile = 0
+
+    def tiles(self, width: int, height: int) -> list[tuple[int, int, int, int]]:
+        """The tiles ``(x0, y0, w, h)`` (pixels) of the small-hand search (none when it is off)."""
+        z = self.tile_search
+        if z < 1:
+            return []
+        tw, th = min(width, int(round(1.25 * width / z))), min(height, int(round(1.25 * height / z)))
+        xs = np.linspace(0, width - tw, z + 1).round().astype(int)
+        ys = np.linspace(0, height - th, z + 1).round().astype(int)
+        return [(int(x), int(y), tw, th) for y in ys for x in xs]
+
+    def tile_rects(self, frame_rgb: np.ndarray, tiles) -> list[HandRect]:
+        """Hand crops (frame pixels) from palm detection inside each tile, most confident first."""
+        found = []
+        for x0, y0, tw, th in tiles:
+            tile = np.ascontiguousarray(frame_rgb[y0:y0 + th, x0:x0 + tw])
+            for palm in self.detect_palms(tile):
+                r = self.palm_to_rect(palm, (tw, th))
+                found.append((palm.score, HandRect((r.center[0] + x0, r.center[1] + y0), r.size, r.rotation)))
+        found.sort(key=lambda t: -t[0])
+        return [r for _, r in found]
 
     # --- stages -------------------------------------------------------------------------
     def detect_palms(self, frame_rgb: np.ndarray) -> list[PalmDetection]:
@@ -260,17 +297,26 @@ class MediaPipeHands:
                 if hand.presence >= self.min_presence:
                     hands.append(hand)
         if len(hands) < self.max_hands:
-            for palm in self.detect_palms(rgb):
-                if len(hands) >= self.max_hands:
-                    break
-                rect = self.palm_to_rect(palm, (w, h))
-                if any(_overlap(rect, other.rect) > 0.5 for other in hands):
-                    continue  # a hand already tracked
-                hand = self.landmarks_in_rect(rgb, rect)
-                if hand.presence >= self.min_presence:
-                    hands.append(hand)
+            self._add_hands(rgb, [self.palm_to_rect(p, (w, h)) for p in self.detect_palms(rgb)], hands)
+        if not hands and self.tile_search:  # no hand at all: look for a small one, tile by tile
+            tiles = self.tiles(w, h)
+            if self.tracking:  # a video: one tile per frame, in turn
+                tiles, self._next_tile = [tiles[self._next_tile % len(tiles)]], (self._next_tile + 1) % len(tiles)
+            self._add_hands(rgb, self.tile_rects(rgb, tiles), hands)
         self._tracked = [rect_from_landmarks(hand.image_landmarks) for hand in hands] if self.tracking else []
         return hands
+
+    def _add_hands(self, rgb: np.ndarray, rects: list[HandRect], hands: list[HandResult]) -> None:
+        """Run the landmarks on each crop not overlapping a hand already found, keeping those
+        present, until ``max_hands``."""
+        for rect in rects:
+            if len(hands) >= self.max_hands:
+                break
+            if any(_overlap(rect, other.rect) > 0.5 for other in hands):
+                continue  # a hand already tracked
+            hand = self.landmarks_in_rect(rgb, rect)
+            if hand.presence >= self.min_presence:
+                hands.append(hand)
 
     def estimate(self, frame_bgr: np.ndarray) -> HandResult | None:
         """The first hand of :meth:`estimate_all`, or None. frame_bgr: (H, W, 3) uint8 BGR."""

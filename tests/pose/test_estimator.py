@@ -236,10 +236,11 @@ def test_tracking_follows_a_shifted_photo(photo, reference):
         # larger than the palm one); the rest of the hand follows the shift closely
         assert err[2:].mean() < 4.0 and err.max() < 60.0, (i, err[2:].mean(), err.max())
     assert calls["palm"] == 1  # detection only on the first frame
-    # no hand: presence drops, the tracker re-detects, finds nothing and forgets the hand
+    # no hand: presence drops, the tracker re-detects (the whole frame, then one tile of the
+    # small-hand search), finds nothing and forgets the hand
     assert tracker.estimate(np.full((480, 640, 3), 127, np.uint8)) is None
-    assert calls["palm"] == 2 and tracker._tracked == []
-    assert tracker.estimate(photo) is not None and calls["palm"] == 3
+    assert calls["palm"] == 3 and tracker._tracked == []
+    assert tracker.estimate(photo) is not None and calls["palm"] == 4
 
 
 # --- errors and the backend registry ------------------------------------------------------------
@@ -275,3 +276,36 @@ def test_backend_registry(photo):
         assert isinstance(hand, HandResult) and hand.image_size == (640, 480)
     finally:
         del BACKEND_REGISTRY["constant-test"]
+
+
+def _small_hand(photo, scale=0.11, at=(380, 250)):
+    """The photo's hand shrunk to about 60 pixels, pasted off-centre into a plain frame of the
+    photo's size, and where its landmarks should be (from the full-size photo's)."""
+    small = cv2.resize(photo, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+    frame = np.empty_like(photo)
+    frame[:] = photo.reshape(-1, 3).mean(axis=0)
+    x0, y0 = at
+    frame[y0:y0 + small.shape[0], x0:x0 + small.shape[1]] = small
+    return frame, scale, np.array(at, dtype=float)
+
+
+def test_tile_search_finds_a_hand_too_small_for_the_whole_frame(photo, full):
+    ref = full.estimate(photo).image_landmarks[:, :2]
+    frame, scale, at = _small_hand(photo)
+    expected = ref * scale + at
+    off = MediaPipeHands("full", providers=["CPUExecutionProvider"], tile_search=0)
+    assert off.estimate(frame) is None  # too small for the detector's view of the whole frame
+    hand = full.estimate(frame)  # a single image: every tile at once
+    assert hand is not None
+    assert np.abs(hand.image_landmarks[:, :2] - expected).mean() < 2.0
+    # a video: one tile per frame without a hand, so it is found within a grid's worth of frames,
+    # and tracked from then on
+    video = MediaPipeHands("full", providers=["CPUExecutionProvider"], tracking=True)
+    n_tiles = len(video.tiles(frame.shape[1], frame.shape[0]))
+    assert n_tiles == 9
+    found = [video.estimate(frame) for _ in range(n_tiles + 1)]
+    first = next(i for i, h in enumerate(found) if h is not None)
+    assert first < n_tiles and found[-1] is not None and found[-1].tracked
+    assert np.abs(found[-1].image_landmarks[:, :2] - expected).mean() < 2.0
+    with pytest.raises(ConfigError, match="tile_search"):
+        MediaPipeHands("full", providers=["CPUExecutionProvider"], tile_search=-1)
