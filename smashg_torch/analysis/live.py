@@ -21,12 +21,14 @@ The recogniser (:class:`LiveRecogniser`):
   so a resting hand that drifts or is put down elsewhere is not a gesture. A gesture moving
   faster than about ``still_mm / (settle / 2)`` mm a frame at its peak (0.3 by default; the
   built-in clips' slowest peak is 1.8) is never taken for such a drift;
-- the **scores** are the batch recogniser's (:func:`smashg_torch.analysis.recognition.one_step_score`:
-  each gesture model's mean squared one-step residual, standardised units) over the last
-  ``window`` frames from the resting frames before the onset on;
+- the **scores** are the batch recogniser's over the last ``window`` frames from the resting
+  frames before the onset on: when every model has a likelihood (eflow, the default), each
+  model's mean ``-log p(z[t+h] | z[t])`` (:func:`smashg_torch.analysis.recognition.likelihood_terms`,
+  ``h`` the model's horizon); otherwise its mean squared one-step residual, standardised units
+  (:func:`smashg_torch.analysis.recognition.one_step_score`);
 - the **confidence** is how sure the best model beats the second best on these pairs: the
   one-sided normal probability of the paired residual differences' mean, ``Phi(mean(d) /
-  (sd(d) / sqrt(n)))`` with ``d = r_second - r_best`` per pair (0.5: a tie; near 1: the same
+  (sd(d) / sqrt(n)))`` with ``d = r_second - r_best`` per pair (per start) (0.5: a tie; near 1: the same
   winner on pair after pair);
 - the **decision** comes at the first frame where the same gesture has been the best, with
   confidence at least ``confidence``, for ``hold`` frames in a row, at least ``min_frames``
@@ -145,6 +147,17 @@ def pair_residuals(model: GestureModel, clip: Clip) -> np.ndarray:
     return out
 
 
+def pair_terms(model: GestureModel, clip: Clip, method: str) -> np.ndarray:
+    """(T-1,) per-start terms of ``clip`` under ``model``, lower = explained better (NaN where
+    missing): ``one_step`` the squared one-step residuals (:func:`pair_residuals`),
+    ``likelihood`` ``-log p(z[t+h] | z[t])`` (:func:`~smashg_torch.analysis.recognition.likelihood_terms`)."""
+    if method == "likelihood":
+        from .recognition import likelihood_terms
+
+        return -likelihood_terms(model, clip)
+    return pair_residuals(model, clip)
+
+
 def confidence(best: np.ndarray, second: np.ndarray) -> float:
     """One-sided normal probability that the best model's residuals are below the second's."""
     d = np.asarray(second) - np.asarray(best)
@@ -167,6 +180,10 @@ class LiveRecogniser:
             raise SmashgError("live recognition needs hand models (trained on keypoints), not state models")
         self.models = dict(models)
         self.settings = (settings or LiveSettings()).check()
+        from .recognition import has_likelihood
+
+        #: how the window is scored: by likelihood when every model has one (as ``evaluate``'s auto)
+        self.method = "likelihood" if all(has_likelihood(m) for m in self.models.values()) else "one_step"
         self.decisions: list[tuple[str, int, int]] = []  # (gesture, onset, decision frame)
         self.reset()
 
@@ -247,11 +264,12 @@ class LiveRecogniser:
         clip = self._window_clip()
         best, conf, scores, new = None, 0.5, {}, False
         if int((clip.mask[:-1] & clip.mask[1:]).sum()) >= 1:
-            res = {g: pair_residuals(m, clip) for g, m in self.models.items()}
-            scores = {g: float(np.nanmean(r)) for g, r in res.items()}
-            order = sorted(scores, key=scores.get)
-            best = order[0]
-            conf = confidence(res[best], res[order[1]]) if len(order) > 1 else 1.0
+            res = {g: pair_terms(m, clip, self.method) for g, m in self.models.items()}
+            if all(np.isfinite(r).any() for r in res.values()):
+                scores = {g: float(np.nanmean(r)) for g, r in res.items()}
+                order = sorted(scores, key=scores.get)
+                best = order[0]
+                conf = confidence(res[best], res[order[1]]) if len(order) > 1 else 1.0
         if self.decided is None:
             name, count = self._streak
             sure = best is not None and conf >= s.confidence

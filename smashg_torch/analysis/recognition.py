@@ -2,7 +2,8 @@
 
 In: one trained model per gesture and a clip. Out: the recognised gesture and every model's
 score -- lowest mean squared one-step residual (:func:`recognise`), or highest mean
-log-likelihood for models that have one (:func:`recognise_by`) --, confusion matrices of
+log-likelihood ``log p(z[t+h] | z[t])`` for models that have one (:func:`recognise_by`; ``h``
+is the model's own horizon, 5 frames for eflow) --, confusion matrices of
 (true, recognised) pairs, and their heat map (:func:`plot_confusion`, matplotlib, PNG).
 """
 from __future__ import annotations
@@ -41,21 +42,42 @@ def has_likelihood(model) -> bool:
     return callable(getattr(dyn, "log_likelihood", None))
 
 
-def log_likelihood_score(model: GestureModel, clip: Clip) -> float:
-    """Mean log-likelihood per valid pair ``log p(z[t+1] | z[t])`` under the model, in the
-    (shared) standardised space (higher = explained better)."""
+def likelihood_horizon(model) -> int:
+    """The frames ``h`` between the states a model's likelihood relates (``p(z[t+h] | z[t])``;
+    1 for a model that does not say)."""
+    return int(getattr(getattr(model, "dynamics", model), "likelihood_horizon", 1))
+
+
+def likelihood_terms(model: GestureModel, clip: Clip) -> np.ndarray:
+    """(T-1,) ``log p(z[t+h] | z[t])`` under the model for every start ``t`` (``h`` =
+    :func:`likelihood_horizon`; NaN where either frame is missing or ``t + h`` is past the
+    clip), in the (shared) standardised space: the terms whose mean is
+    :func:`log_likelihood_score`."""
     if not has_likelihood(model):
         raise SmashgError(f"model {model.dynamics.name!r} has no log-likelihood; use recognition by one-step error")
     z = standardised_states(model, clip)
+    h = likelihood_horizon(model)
+    out = np.full(max(len(z) - 1, 0), np.nan)
+    if len(z) <= h:
+        return out
     ok = np.isfinite(z).all(axis=1)
-    pair = ok[:-1] & ok[1:]
-    X, Y = z[:-1][pair], z[1:][pair]
+    pair = ok[:-h] & ok[h:]
+    X, Y = z[:-h][pair], z[h:][pair]
     if getattr(model, "order", 1) == 2 and getattr(model, "velocity_target", "rate") == "next":
         from ..dynamics.second_order import next_velocity_pairs
 
         Y = next_velocity_pairs(X, Y)  # the targets the model was fitted on (dynamics.second_order)
-    ll = np.asarray(model.dynamics.log_likelihood(X, Y), dtype=np.float64)
-    return float(ll.mean())
+    if len(X):
+        out[np.flatnonzero(pair)] = np.asarray(model.dynamics.log_likelihood(X, Y), dtype=np.float64)
+    return out
+
+
+def log_likelihood_score(model: GestureModel, clip: Clip) -> float:
+    """Mean log-likelihood ``log p(z[t+h] | z[t])`` under the model over the clip's valid
+    starts (see :func:`likelihood_terms`; higher = explained better; NaN without one)."""
+    terms = likelihood_terms(model, clip)
+    terms = terms[np.isfinite(terms)]
+    return float(terms.mean()) if len(terms) else float("nan")
 
 
 RECOGNITION_METHODS = ("one_step", "likelihood")

@@ -82,6 +82,11 @@ K_INIT_RANGE = (2e-3, 0.9)
 #: 1% of a feature's spread, a fixed choice (not tuned), so a feature the gesture never moved
 #: in training cannot give an infinite density
 LIK_VAR_FLOOR = 1e-4
+#: the likelihood's horizon (frames): a clip is scored by the density of ``z[t + h]`` given
+#: ``z[t]``. Chosen by nested leave-one-clip-out on the built-in camera data
+#: (``experiments/tune_recognition.py``: inside every outer fold, an inner leave-one-clip-out
+#: over that fold's training clips picks h from 1, 3, 5, 8; see docs/tuning.md)
+LIK_HORIZON_DEFAULT = 5
 
 
 def _stability_limit(coeffs) -> float:
@@ -159,7 +164,11 @@ class EFlowDynamics(DynamicsModel):
     def __init__(self, layers: int = 8, hidden: int = 32, scale: float = 1.0, init_scale: float = 1.0,
                  window: int = 16, velocity_weight: float = 0.0, epochs: int | None = 60,
                  lr: float | None = 0.01, weight_decay: float | None = 0.0, batch_size: int | None = 64,
-                 solver: str = "rk4", seed: int = 0, subspace: int | None = SUBSPACE_DEFAULT):
+                 solver: str = "rk4", seed: int = 0, subspace: int | None = SUBSPACE_DEFAULT,
+                 lik_horizon: int = LIK_HORIZON_DEFAULT):
+        if not _is_int(lik_horizon) or lik_horizon < 1:
+            raise ConfigError(f"eflow: lik_horizon must be an integer >= 1 (frames), got {lik_horizon!r}")
+        self.lik_horizon = int(lik_horizon)
         if subspace is not None and (not _is_int(subspace) or subspace < 1):
             raise ConfigError(f"eflow: subspace must be an integer >= 1 or null (the flow on every dimension), got {subspace!r}")
         self.subspace = None if subspace is None else int(subspace)
@@ -262,12 +271,57 @@ class EFlowDynamics(DynamicsModel):
         with torch_threads(1):
             field = train_module(field, window_loss(self.velocity_weight), dm, cfg, name="eflow")
         field = field.double()
-        with torch.no_grad():  # the likelihood's per-feature residual variance on the training pairs
+        with torch.no_grad():  # the one-frame residual variance on the training pairs
             res = torch.as_tensor(data.Y) - field.next_frame(torch.as_tensor(data.X, dtype=torch.float64))
             field.lik_var.copy_(torch.clamp((res * res).mean(dim=0), min=LIK_VAR_FLOOR))
         self._state = {k: (v.detach().cpu().numpy().copy() if v.dtype == torch.long
                            else v.detach().cpu().double().numpy().copy()) for k, v in field.state_dict().items()}
         self._field = None
+        self.fit_likelihood(trajs if data.trajectories else [], self.lik_horizon)
+        return self
+
+    # -- the likelihood ------------------------------------------------------------------
+    @property
+    def likelihood_horizon(self) -> int:
+        """The frames ``h`` between the states :meth:`log_likelihood` relates (``Y = z[t + h]``)."""
+        if self._state is not None and "lik_h" in self._state:
+            return int(np.asarray(self._state["lik_h"]).reshape(-1)[0])
+        return 1
+
+    def ahead(self, X: np.ndarray, h: int) -> np.ndarray:
+        """The exact flow ``h`` frames on from the states ``X`` (N, D) (standardised)."""
+        if getattr(self, "_field", None) is None:
+            self._field = self.field()
+        with torch.no_grad():
+            X = torch.as_tensor(np.asarray(X, dtype=np.float64))
+            t = torch.full((1, 1), float(h), dtype=torch.float64)
+            return self._field.path(X, torch.exp(-t * self._field.K()), torch.exp(-t * self._field.K_perp()))[:, 0].numpy()
+
+    def fit_likelihood(self, trajs: list[np.ndarray], h: int) -> "EFlowDynamics":
+        """The likelihood at horizon ``h``: a Gaussian of ``z[t + h]`` around the exact
+        ``h``-frame prediction from ``z[t]``, its full covariance that of the residuals on the
+        training trajectories ``trajs`` (every ``t`` with both frames valid), shrunk towards
+        its diagonal by the Ledoit-Wolf rule (no tuned constant) and floored at
+        :data:`LIK_VAR_FLOOR`. Without two such residuals it stays the one-frame diagonal
+        Gaussian (``lik_var``)."""
+        if self._state is None:
+            raise RuntimeError("eflow: model is not fitted")
+        h = int(h)
+        X, Y = [], []
+        for t in trajs:
+            ok = np.isfinite(t).all(axis=1)
+            if len(t) > h:
+                both = np.flatnonzero(ok[:-h] & ok[h:])
+                X.append(t[both]), Y.append(t[both + h])
+        R = (np.concatenate(Y) - self.ahead(np.concatenate(X), h)) if X and sum(map(len, X)) >= 2 else None
+        for key in ("lik_h", "lik_prec", "lik_logdet"):
+            self._state.pop(key, None)
+        if R is not None:
+            cov = shrunk_covariance(R)
+            cov[np.diag_indices_from(cov)] += LIK_VAR_FLOOR
+            sign, logdet = np.linalg.slogdet(cov)
+            self._state.update(lik_h=np.array([h], dtype=np.int64), lik_prec=np.linalg.inv(cov),
+                               lik_logdet=np.array([logdet], dtype=np.float64))
         return self
 
     def flow_basis(self, trajs: list[np.ndarray], x_star: np.ndarray, moving: np.ndarray) -> np.ndarray | None:
@@ -284,7 +338,7 @@ class EFlowDynamics(DynamicsModel):
     def field(self) -> "EFlowField":
         if self._state is None:
             raise RuntimeError("eflow: model is not fitted")
-        state = {k: torch.as_tensor(v) for k, v in self._state.items()}
+        state = {k: torch.as_tensor(v) for k, v in self._state.items() if k not in LIK_ARRAYS}
         return EFlowField.from_state(state, self.scale).double().requires_grad_(False)
 
     f = DynamicsModel.cached_f
@@ -293,10 +347,18 @@ class EFlowDynamics(DynamicsModel):
     second_order = False
 
     def log_likelihood(self, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
-        """(N,) log density of the next states ``Y`` given ``X`` (standardised): a Gaussian
-        around the model's exact one-frame prediction with the per-feature residual variance of
-        its training pairs (floored at :data:`LIK_VAR_FLOOR`), summed over the features. A
-        gesture that moves where this one held still, or moves otherwise, scores low."""
+        """(N,) log density of the states ``Y`` = ``z[t + h]`` given ``X`` = ``z[t]``
+        (standardised, ``h`` = :attr:`likelihood_horizon`): a Gaussian around the model's exact
+        ``h``-frame prediction with the full (shrunk) covariance of its training residuals (see
+        :meth:`fit_likelihood`); a checkpoint without one: ``h = 1`` and the per-feature
+        one-frame variance. A gesture that moves where this one held still, or moves otherwise,
+        scores low."""
+        if self._state is not None and "lik_prec" in self._state:
+            h = self.likelihood_horizon
+            res = np.asarray(Y, dtype=np.float64) - self.ahead(X, h)
+            prec, logdet = self._state["lik_prec"], float(np.asarray(self._state["lik_logdet"]).reshape(-1)[0])
+            maha = np.einsum("ni,ij,nj->n", res, prec, res)
+            return -0.5 * (maha + logdet + res.shape[1] * np.log(2 * np.pi))
         if getattr(self, "_field", None) is None:
             self._field = self.field()
         with torch.no_grad():
@@ -314,7 +376,7 @@ class EFlowDynamics(DynamicsModel):
         return {"layers": self.layers, "hidden": self.hidden, "scale": self.scale, "init_scale": self.init_scale,
                 "window": self.window, "velocity_weight": self.velocity_weight, "epochs": self.epochs, "lr": self.lr,
                 "weight_decay": self.weight_decay, "batch_size": self.batch_size, "solver": self.solver, "seed": self.seed,
-                "subspace": self.subspace}
+                "subspace": self.subspace, "lik_horizon": self.lik_horizon}
 
     def arrays(self) -> dict[str, np.ndarray]:
         if self._state is None:
@@ -341,6 +403,24 @@ class EFlowDynamics(DynamicsModel):
                                   f"expected hidden={self.hidden}")
         self._state = arrays
         self._field = None
+
+
+#: the likelihood's arrays (kept beside the field's state, not in it)
+LIK_ARRAYS = ("lik_h", "lik_prec", "lik_logdet")
+
+
+def shrunk_covariance(R: np.ndarray) -> np.ndarray:
+    """(D, D) covariance of the residuals ``R`` (N, D) about zero, shrunk towards its diagonal
+    with the Ledoit-Wolf intensity (computed on the columns scaled to unit second moment, where
+    the diagonal target is the identity): a full covariance that stays well conditioned with
+    few residuals, and no constant to tune."""
+    from sklearn.covariance import ledoit_wolf
+
+    R = np.asarray(R, dtype=np.float64)
+    scale = np.sqrt((R * R).mean(axis=0))
+    scale = np.where(scale > 0, scale, 1.0)
+    corr, _ = ledoit_wolf(R / scale, assume_centered=True)
+    return corr * np.outer(scale, scale)
 
 
 def _longest_run(traj: np.ndarray) -> int:

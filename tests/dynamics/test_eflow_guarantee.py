@@ -186,3 +186,54 @@ def test_held_out_gestures_are_recognised_by_likelihood(gestures):
     by_one_step = [recognise_by(models, c, "one_step")[0] for c in held]
     assert by_likelihood == [c.label for c in held]
     assert sum(p == c.label for p, c in zip(by_one_step, held)) < len(held)
+
+
+def test_the_likelihood_is_a_full_gaussian_at_the_model_horizon(gestures):
+    """log p(z[t+h] | z[t]) is the Gaussian around the exact h-frame prediction with the stored
+    (shrunk, full) covariance, and the recogniser pairs frames h apart."""
+    from scipy.stats import multivariate_normal
+
+    from smashg_torch.analysis.evaluation import standardised_states
+    from smashg_torch.analysis.recognition import likelihood_terms
+    from smashg_torch.dynamics.eflow import LIK_HORIZON_DEFAULT
+
+    ds, models = gestures
+    model = models["ok"]
+    dyn = model.dynamics
+    assert dyn.likelihood_horizon == LIK_HORIZON_DEFAULT == dyn.params()["lik_horizon"]
+    clip = next(c for c in ds.clips if c.label == "ok" and c.name.endswith("3"))
+    z = standardised_states(model, clip)
+    h = dyn.likelihood_horizon
+    cov = np.linalg.inv(dyn.arrays()["lik_prec"])
+    assert np.abs(cov - np.diag(np.diag(cov))).max() > 1e-6  # full, not diagonal
+    t = 4
+    pred = dyn.ahead(z[t:t + 1], h)
+    assert np.allclose(pred, integrate(model.field(), z[t:t + 1], steps=h * 20, delta=0.05, solver="rk4").numpy()[:, -1], atol=1e-6)
+    want = multivariate_normal(mean=pred[0], cov=cov, allow_singular=False).logpdf(z[t + h])
+    terms = likelihood_terms(model, clip)
+    assert terms[t] == pytest.approx(want, rel=1e-9)
+    assert np.isnan(terms[len(z) - h:]).all() and np.isfinite(terms[: len(z) - h]).all()
+    # refitting at another horizon changes what is paired
+    trajs = [standardised_states(model, c) for c in ds.clips if c.label == "ok" and not c.name.endswith("3")]
+    dyn.fit_likelihood(trajs, 1)
+    try:
+        assert dyn.likelihood_horizon == 1
+        one = likelihood_terms(model, clip)
+        assert np.isfinite(one[: len(z) - 1]).all() and one[t] != pytest.approx(terms[t])
+    finally:
+        dyn.fit_likelihood(trajs, h)
+    with pytest.raises(ConfigError, match="lik_horizon"):
+        EFlowDynamics(lik_horizon=0)
+
+
+def test_the_shrunk_covariance_keeps_strong_correlations_and_stays_invertible():
+    from smashg_torch.dynamics.eflow import shrunk_covariance
+
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(400, 1))
+    R = np.hstack([a, a + 0.1 * rng.normal(size=(400, 1)), rng.normal(size=(400, 2))])
+    C = shrunk_covariance(R)
+    corr = C[0, 1] / np.sqrt(C[0, 0] * C[1, 1])
+    assert 0.9 < corr < 0.999 and np.allclose(np.diag(C), (R * R).mean(axis=0))
+    few = shrunk_covariance(rng.normal(size=(5, 20)))  # fewer residuals than dimensions
+    assert np.linalg.eigvalsh(few).min() > 0
