@@ -135,15 +135,69 @@ def umask() -> int:
     return mask
 
 
-def read_npz(path: str | os.PathLike, what: str = "array", error: type[SmashgError] = DatasetError) -> dict[str, np.ndarray]:
-    """All arrays of an .npz file, read without pickle; a missing or unreadable file raises
-    ``error`` naming the file and ``what`` it should hold ("clip file not found",
-    "not a readable clip .npz (...)")."""
+#: the most an .npz file may hold once decompressed (all its arrays together), and the most
+#: arrays: a clip, a checkpoint or a cache is far below both (a 10,000-frame clip is ~10 MB),
+#: while a "zip bomb" of a few kB that inflates to gigabytes is refused before it is inflated
+NPZ_MAX_BYTES = 256 * 2**20
+NPZ_MAX_MEMBERS = 512
+
+
+def npz_sizes(path: str | os.PathLike, max_bytes: int = NPZ_MAX_BYTES, max_members: int = NPZ_MAX_MEMBERS) -> dict[str, int]:
+    """Bytes each array of an .npz will take, read from the members' .npy headers only (a few
+    hundred bytes inflated each); raises ValueError when there are more than ``max_members``
+    arrays, a member is not a .npy array, an array holds objects, or they would take more than
+    ``max_bytes`` together -- before any array is inflated."""
+    import zipfile
+
+    from numpy.lib import format as npy
+
+    sizes: dict[str, int] = {}
+    with zipfile.ZipFile(path) as zf:
+        members = zf.infolist()
+        if len(members) > max_members:
+            raise ValueError(f"{len(members)} arrays, more than the {max_members} allowed")
+        for info in members:
+            with zf.open(info) as f:
+                version = npy.read_magic(f)
+                if version == (1, 0):
+                    shape, _, dtype = npy.read_array_header_1_0(f, max_header_size=10000)
+                elif version in ((2, 0), (3, 0)):
+                    shape, _, dtype = npy.read_array_header_2_0(f, max_header_size=10000)
+                else:
+                    raise ValueError(f"{info.filename}: unknown .npy version {version}")
+            if dtype.hasobject:
+                raise ValueError(f"{info.filename}: holds Python objects (pickled), which are not read")
+            sizes[info.filename] = int(np.prod(shape, dtype=np.float64) * dtype.itemsize)
+            if sum(sizes.values()) > max_bytes:
+                raise ValueError(f"its arrays would take more than {max_bytes / 2**20:.0f} MB once decompressed "
+                                 f"({info.filename}: shape {tuple(shape)}, {dtype}); refusing to read it")
+    return sizes
+
+
+def read_npz(path: str | os.PathLike, what: str = "array", error: type[SmashgError] = DatasetError,
+             max_bytes: int = NPZ_MAX_BYTES) -> dict[str, np.ndarray]:
+    """All arrays of an .npz file, read without pickle and only after :func:`npz_sizes` has
+    checked, from the headers alone, that they fit in ``max_bytes``; a missing, unreadable or
+    oversized file raises ``error`` naming the file and ``what`` it should hold ("clip file not
+    found", "not a readable clip .npz (...)")."""
     path = Path(path)
     if not path.is_file():
         raise error(f"{path}: {what} file not found")
     try:
+        npz_sizes(path, max_bytes)
         with np.load(path, allow_pickle=False) as z:
             return {k: z[k] for k in z.files}
     except Exception as exc:  # zip/format/pickled-object errors surface as many types
         raise error(f"{path}: not a readable {what} .npz ({exc})") from None
+
+
+def load_json(data: bytes | str, where: str, error: type[SmashgError] = DatasetError):
+    """Parse JSON text; anything wrong with it -- bad syntax, bad UTF-8, nesting too deep for
+    the parser (a file of 200,000 ``[``) -- is one ``error`` naming ``where``."""
+    try:
+        text = data.decode("utf-8") if isinstance(data, bytes) else data
+        return json.loads(text)
+    except RecursionError:
+        raise error(f"{where}: not valid JSON (nested too deeply)") from None
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise error(f"{where}: not valid JSON ({exc})") from None

@@ -32,7 +32,7 @@ from typing import Iterable
 import numpy as np
 
 from ..errors import DatasetError
-from ..fileio import atomic_write, read_npz, staged_folder
+from ..fileio import atomic_write, load_json, read_npz, staged_folder
 from ..layout import NUM_KEYPOINTS
 from ..paths import check_name, resolve_inside
 
@@ -174,10 +174,7 @@ def load_clip(path: str | os.PathLike, labels: Iterable[str] | None = None) -> C
     arrays = read_npz(path, "clip")
     if "meta" not in arrays or "mask" not in arrays:
         raise DatasetError(f"{path}: clip must contain 'meta' and 'mask' arrays, found {sorted(arrays)}")
-    try:
-        meta = json.loads(str(arrays.pop("meta")))
-    except json.JSONDecodeError as exc:
-        raise DatasetError(f"{path}: 'meta' is not valid JSON ({exc})") from None
+    meta = load_json(str(arrays.pop("meta")), f"{path}: 'meta'")
     if not isinstance(meta, dict):
         raise DatasetError(f"{path}: 'meta' must be a JSON object, got {type(meta).__name__}")
     for key in ("label", "fps"):
@@ -245,13 +242,14 @@ def load_dataset(root: str | os.PathLike) -> Dataset:
     if not manifest_path.is_file():
         raise DatasetError(f"{root}: no {MANIFEST} (not a smashg dataset folder)")
     try:
-        manifest = json.loads(manifest_path.read_bytes().decode("utf-8"))
-    except UnicodeDecodeError as exc:
-        raise DatasetError(f"{manifest_path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
-    except json.JSONDecodeError as exc:
-        raise DatasetError(f"{manifest_path}: not valid JSON ({exc})") from None
+        raw = manifest_path.read_bytes()
     except OSError as exc:
         raise DatasetError(f"{manifest_path}: cannot be read ({exc.strerror or exc})") from None
+    try:
+        raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise DatasetError(f"{manifest_path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+    manifest = load_json(raw, str(manifest_path))
     if not isinstance(manifest, dict):
         raise DatasetError(f"{manifest_path}: must hold a JSON object, got a JSON {type(manifest).__name__}")
     if manifest.get("format") != FORMAT_NAME:

@@ -20,7 +20,7 @@ from typing import Callable, Iterable
 import numpy as np
 
 from ..errors import ConfigError, SmashgError
-from ..fileio import read_npz, staged_folder
+from ..fileio import load_json, read_npz, staged_folder
 
 MODEL_REGISTRY: dict[str, type] = {}
 #: models shipped with the package; each lives in ``smashg_torch/dynamics/<name>.py`` and is
@@ -385,12 +385,12 @@ def load_model(folder: str | os.PathLike) -> GestureModel:
     meta_path, arr_path = folder / "model.json", folder / "model.npz"
     if not meta_path.is_file() or not arr_path.is_file():
         raise SmashgError(f"{folder}: no trained model here (expected model.json and model.npz); train one first")
+    raw = meta_path.read_bytes()
     try:
-        meta = json.loads(meta_path.read_bytes().decode("utf-8"))
+        raw.decode("utf-8")
     except UnicodeDecodeError:
         raise SmashgError(f"{meta_path}: not UTF-8 text") from None
-    except json.JSONDecodeError as exc:
-        raise SmashgError(f"{meta_path}: not valid JSON ({exc})") from None
+    meta = load_json(raw, str(meta_path), SmashgError)
     if not isinstance(meta, dict) or meta.get("format") != CHECKPOINT_FORMAT:
         raise SmashgError(f"{meta_path}: not a smashg dynamics checkpoint")
     for key, kind in (("model", str), ("params", dict), ("gesture", str)):

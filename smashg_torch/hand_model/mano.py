@@ -24,12 +24,13 @@ import math
 import os
 import pickle
 import re
+import zipfile
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from ..fileio import atomic_write
+from ..fileio import atomic_write, npz_sizes
 from ..layout import MANO_TIP_VERTICES
 from .base import HandModel, HandModelError
 
@@ -363,13 +364,14 @@ def load_mano_arrays(path: str | os.PathLike, cache_dir=None) -> tuple[dict[str,
     for cache in candidates:
         if cache.is_file():
             try:
+                npz_sizes(cache)  # a cache that would inflate beyond the bound is rebuilt, not read
                 with np.load(cache, allow_pickle=False) as z:
                     if str(z["source_sha256"]) == digest and int(z["cache_version"]) == CACHE_VERSION:
                         arrays = {k: z[k] for k in REQUIRED_KEYS}
                         check_arrays(arrays, cache)
                         return arrays, cache
-            except (OSError, KeyError, ValueError, HandModelError):
-                pass  # stale or broken cache: rebuild it
+            except (OSError, KeyError, ValueError, HandModelError, zipfile.BadZipFile):
+                pass  # stale, broken or oversized cache: rebuild it
     arrays = read_mano_pkl(path)
     payload = {k: np.ascontiguousarray(v) for k, v in arrays.items()}
     payload["f"] = payload["f"].astype(np.int64)

@@ -108,3 +108,53 @@ def test_load_clip_directly(tmp_path):
     c = hand_clip()
     save_clip(c, tmp_path / "one.npz")
     assert load_clip(tmp_path / "one.npz").name == "a"
+
+
+def _bomb(path, mb=260):
+    """An .npz of a few hundred kB whose one array, all zeros, inflates to ``mb`` MB."""
+    import zipfile
+
+    from numpy.lib import format as npy
+
+    n = mb * 2**20 // 8
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=1) as zf:
+        with zf.open("keypoints.npy", "w", force_zip64=True) as f:
+            npy.write_array_header_1_0(f, {"descr": "<f8", "fortran_order": False, "shape": (n // 63, 21, 3)})
+            chunk = bytes(2**20)
+            for _ in range(mb):
+                f.write(chunk)
+    return path
+
+
+def test_an_npz_that_would_inflate_past_the_bound_is_refused_before_it_is_read(tmp_path):
+    from smashg_torch.fileio import NPZ_MAX_BYTES, npz_sizes, read_npz
+
+    bomb = _bomb(tmp_path / "c.npz")
+    assert bomb.stat().st_size < 2 * 2**20 and NPZ_MAX_BYTES < 260 * 2**20
+    with pytest.raises(DatasetError, match="more than 256 MB once decompressed"):
+        read_npz(bomb, "clip")
+    # a clip in a dataset: the same one-line error, naming the file
+    save_dataset(Dataset([hand_clip("c")], ["ok"]), tmp_path / "d")
+    assert (tmp_path / "d" / "ok" / "c.npz").is_file()
+    bomb.replace(tmp_path / "d" / "ok" / "c.npz")
+    with pytest.raises(DatasetError, match=r"c\.npz.*more than 256 MB"):
+        load_dataset(tmp_path / "d")
+    # the bound is from the headers: a small clip's sizes are exact
+    save_clip(hand_clip(), tmp_path / "small.npz")
+    assert npz_sizes(tmp_path / "small.npz")["keypoints.npy"] == 5 * 21 * 3 * 8
+
+
+def test_json_nested_too_deeply_is_one_clear_error(tmp_path):
+    from smashg_torch.dynamics.base import load_model
+    from smashg_torch.errors import SmashgError
+
+    (tmp_path / "d").mkdir()
+    (tmp_path / "d" / "dataset.json").write_text("[" * 200_000)
+    with pytest.raises(DatasetError, match="nested too deeply"):
+        load_dataset(tmp_path / "d")
+    ck = tmp_path / "ck"
+    ck.mkdir()
+    (ck / "model.json").write_text("[" * 200_000)
+    np.savez(ck / "model.npz", x=np.zeros(1))
+    with pytest.raises(SmashgError, match="nested too deeply"):
+        load_model(ck)
