@@ -59,21 +59,31 @@ def parse_address(server: str, default_port: int = DEFAULT_PORT) -> tuple[str, i
     return host, port_number
 
 
+def _landmarks(value) -> np.ndarray:
+    a = np.asarray(value, dtype=np.float64)
+    if a.shape != (21, 3) or not np.isfinite(a).all():
+        raise ValueError(f"landmarks must be 21 finite (x, y, z), got shape {a.shape}")
+    return a
+
+
 def hand_from_json(d: dict | None) -> HandResult | None:
+    """The hand of a server's answer (None: no hand); anything malformed is a RemoteError."""
     if d is None:
         return None
+    if not isinstance(d, dict):
+        raise RemoteError(f"malformed hand in the server's answer: expected an object, got {type(d).__name__}")
     try:
         rect = d.get("rect")
         return HandResult(
-            image_landmarks=np.asarray(d["image_landmarks"], dtype=np.float64),
-            world_landmarks=np.asarray(d["world_landmarks"], dtype=np.float64),
+            image_landmarks=_landmarks(d["image_landmarks"]),
+            world_landmarks=_landmarks(d["world_landmarks"]),
             presence=float(d["presence"]),
             handedness=float(d["handedness"]),
             image_size=(int(d["image_size"][0]), int(d["image_size"][1])),
             rect=None if rect is None else HandRect(tuple(rect["center"]), tuple(rect["size"]), float(rect["rotation"])),
             tracked=bool(d.get("tracked", False)),
         )
-    except (KeyError, TypeError, ValueError, IndexError) as exc:
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError, OverflowError) as exc:
         raise RemoteError(f"malformed hand in the server's answer: {exc}") from None
 
 
@@ -232,10 +242,15 @@ class RemoteHands:
                 payload = self._recv_exactly(length)
                 try:
                     body = json.loads(payload.decode("utf-8")) if payload else {}
-                except (UnicodeDecodeError, json.JSONDecodeError):
-                    raise RemoteError(f"{self.server} sent a malformed answer") from None
+                except (UnicodeDecodeError, ValueError, RecursionError):
+                    body = None
                 with self._lock:
                     future = self._pending.pop(request_id, None)
+                if not isinstance(body, dict):  # an error for that request, at once; the connection goes on
+                    if future is not None:
+                        self._slots.release()
+                        future.set_exception(RemoteError(f"{self.server} sent a malformed answer (not a JSON object)"))
+                    continue
                 if msg_type == ERROR:
                     error = RemoteError(f"pose server {self.server}: {body.get('error', 'error')} ({body.get('code', '?')})")
                     if future is not None:

@@ -255,3 +255,47 @@ def test_helpers_and_registry():
             s.bind(("127.0.0.1", 0))
             port = s.getsockname()[1]
         create_backend("remote", server=f"127.0.0.1:{port}")
+
+
+def test_a_malformed_answer_fails_that_request_at_once_and_the_connection_goes_on():
+    """A server answering {"hand": [1, 2]}, then a JSON list, then no hand: the first two
+    requests fail at once (not at the client's timeout), the third gets its answer."""
+    answers = [json.dumps({"hand": [1, 2]}).encode(), b"[1]", json.dumps({"hand": None}).encode()]
+    listener = socket.create_server(("127.0.0.1", 0))
+
+    def exactly(conn, n):
+        data = b""
+        while len(data) < n:
+            chunk = conn.recv(n - len(data))
+            if not chunk:
+                raise ConnectionError("closed")
+            data += chunk
+        return data
+
+    def serve():
+        conn, _ = listener.accept()
+        with conn:
+            while True:
+                try:
+                    _, _, msg_type, _, request_id, length = HEADER.unpack(exactly(conn, HEADER.size))
+                    exactly(conn, length)
+                except (OSError, ConnectionError, struct.error):
+                    return
+                if msg_type == HEALTH:
+                    conn.sendall(pack(HEALTH_REPLY, request_id, b"{}"))
+                elif answers:
+                    conn.sendall(pack(RESULT, request_id, answers.pop(0)))
+
+    threading.Thread(target=serve, daemon=True).start()
+    frame = np.zeros((32, 32, 3), np.uint8)
+    client = RemoteHands(f"127.0.0.1:{listener.getsockname()[1]}", timeout=30.0)
+    try:
+        for _ in range(2):
+            t0 = time.perf_counter()
+            with pytest.raises(RemoteError, match="malformed"):
+                client.estimate(frame)
+            assert time.perf_counter() - t0 < 10.0  # at once, not after the 30 s timeout
+        assert client.estimate(frame) is None
+    finally:
+        client.close()
+        listener.close()
