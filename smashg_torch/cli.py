@@ -56,6 +56,19 @@ class ArgumentParser(argparse.ArgumentParser):
         fail(f"{message} (see --help)")
 
 
+def can_create_in(folder) -> bool:
+    """Whether an entry can really be made in the existing ``folder``: a temporary folder is made
+    there and removed (``os.access`` says yes to root even where the file system refuses,
+    as under /sys)."""
+    import tempfile
+
+    try:
+        os.rmdir(tempfile.mkdtemp(dir=folder, prefix=".smashg-probe-"))
+        return True
+    except OSError:
+        return False
+
+
 def check_writable(path, option: str, *, error=SmashgError) -> Path:
     """Raise ``error`` unless ``path`` could be created: no part of its folder may be an
     existing file, and the nearest existing folder above it must be writable."""
@@ -64,7 +77,7 @@ def check_writable(path, option: str, *, error=SmashgError) -> Path:
         if parent.exists():
             if not parent.is_dir():
                 raise error(f"{option} {path}: {parent} is a file, not a folder")
-            if not os.access(parent, os.W_OK | os.X_OK):
+            if not can_create_in(parent):
                 raise error(f"{option} {path}: {parent} is not writable")
             break
     return path
@@ -84,6 +97,6 @@ def check_output_folder(path, what: str) -> Path:
         parent = parent.parent
     if parent.exists() and not parent.is_dir():
         raise ConfigError(f"{what}={path}: cannot be made, {parent} is a file")
-    if not os.access(parent, os.W_OK | os.X_OK):
+    if not can_create_in(parent):
         raise ConfigError(f"{what}={path}: cannot be written ({parent} is not writable)")
     return path

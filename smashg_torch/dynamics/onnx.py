@@ -42,6 +42,9 @@ DTYPES = {"float32": torch.float32, "float64": torch.float64}
 NP_DTYPES = {"float32": np.float32, "float64": np.float64}
 ORT_TYPES = {"tensor(float)": "float32", "tensor(double)": "float64"}
 DEFAULT_OPSET = 17
+#: the opsets the export accepts: from 13 (the graphs' ops in their current form) to the legacy
+#: (TorchScript) exporter's highest, 20
+OPSET_RANGE = (13, 20)
 SIDECAR_FORMAT = "smashg-onnx"
 #: input and output names of each kind of graph
 NAMES = {"field": ("z", "dz"), "rollout": ("z0", "trajectory")}
@@ -158,6 +161,8 @@ def _export(module, path, example, kind, dim, dtype, opset, metadata) -> Path:
 
     if isinstance(opset, bool) or not isinstance(opset, (int, np.integer)):
         raise SmashgError(f"opset must be an integer, got {opset!r}")
+    if not OPSET_RANGE[0] <= int(opset) <= OPSET_RANGE[1]:
+        raise SmashgError(f"opset must be in {OPSET_RANGE[0]}..{OPSET_RANGE[1]}, got {opset}")
     inp, out = NAMES[kind]
     buf = io.BytesIO()
     try:
@@ -175,7 +180,10 @@ def _export(module, path, example, kind, dim, dtype, opset, metadata) -> Path:
         entry = proto.metadata_props.add()
         entry.key, entry.value = f"smashg.{k}", str(v)
     proto.producer_name = "smashg_torch.export"
-    onnx.checker.check_model(proto)
+    try:
+        onnx.checker.check_model(proto)
+    except Exception as exc:  # onnx.checker.ValidationError and friends
+        raise SmashgError(f"ONNX export gave an invalid model (opset {opset}): {str(exc).strip().splitlines()[0]}") from None
     return atomic_write(path, lambda tmp: onnx.save(proto, tmp))
 
 

@@ -232,8 +232,10 @@ class ExtractOptions:
             raise ConfigError(f"--long-gaps must be one of {', '.join(LONG_GAP_POLICIES)}, got {self.long_gaps!r}")
         if self.filter not in FILTERS:
             raise ConfigError(f"--filter must be one of {', '.join(FILTERS)}, got {self.filter!r}")
-        if not (self.min_cutoff > 0 and self.d_cutoff > 0 and self.beta >= 0):
-            raise ConfigError("one-euro filter: need --min-cutoff > 0 and --beta >= 0")
+        if not (math.isfinite(self.min_cutoff) and math.isfinite(self.d_cutoff) and math.isfinite(self.beta)
+                and self.min_cutoff > 0 and self.d_cutoff > 0 and self.beta >= 0):
+            raise ConfigError(f"one-euro filter: need a finite --min-cutoff > 0 and --beta >= 0, got "
+                              f"--min-cutoff {self.min_cutoff:g}, --beta {self.beta:g}")
         if self.fps is not None and not (math.isfinite(self.fps) and self.fps > 0):
             raise ConfigError(f"--fps must be positive, got {self.fps}")
         if self.handedness not in ("auto", "left", "right"):
@@ -397,6 +399,8 @@ def extract_source(source: Source, backend, options: ExtractOptions, progress: b
 def make_backend(name: str, *, tracking: bool = True, device: str = "cpu", threads: int | None = None,
                  server: str | None = None, token: str | None = None, timeout: float = 60.0):
     """The pose backend ``name`` with extract's settings."""
+    if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
+        raise ConfigError(f"--threads must be an integer >= 1, got {threads!r}")
     if name == "remote":
         if not server:
             raise ConfigError("--backend remote needs --server HOST:PORT")

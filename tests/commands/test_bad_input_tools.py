@@ -1,5 +1,7 @@
 """Bad command-line input to demo, ik, render, extract and serve: one ``error:`` line on
 stderr, exit status 2, no traceback, no argparse usage block, nothing written, no hang."""
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -59,7 +61,18 @@ CASES = [
     ("serve", ["--threads", "-1"], "--threads must be an integer in 1..1024"),
     ("serve", ["--threads", "0"], "--threads"),
     ("serve", ["--workers", "0"], "--workers must be a positive integer"),
+    # outputs in a folder that cannot be written even by root (/sys: EPERM; os.access says yes)
+    ("extract", ["VIDEO", "--out", "SYS/ds"], "not writable"),
+    ("ik", ["CLIP", "--out", "SYS/P.npz"], "not writable"),
+    ("render", ["CLIP", "--backend", "matplotlib", "--out", "SYS/a.mp4"], "not writable"),
+    ("render", ["CLIP", "--backend", "matplotlib", "--gif", "SYS/a.gif"], "not writable"),
+    ("render", ["CLIP", "--backend", "matplotlib", "--frames", "SYS/frames"], "not writable"),
+    ("demo", ["--out", "SYS/demo"], "not writable"),
+    # extract: numbers that were accepted
+    ("extract", ["VIDEO", "--out", "T/ds", "--threads", "-1"], "--threads must be an integer >= 1"),
+    ("extract", ["VIDEO", "--out", "T/ds", "--filter", "one-euro", "--beta", "inf"], "finite --min-cutoff > 0 and --beta >= 0"),
 ]
+UNWRITABLE = Path("/sys")
 
 
 @pytest.fixture
@@ -72,7 +85,7 @@ def inputs(tmp_path):
     clip = save_clip(Clip(name="ok_000", label="ok", mask=np.ones(6, bool), keypoints=kp, fps=15.0, handedness="left"),
                      src / "clip.npz")
     video = write_video(src / "v.mp4", [np.zeros((32, 32, 3), np.uint8)] * 3)
-    return {"FILE": src / "afile", "DIR": src / "adir", "CLIP": clip, "VIDEO": video}
+    return {"FILE": src / "afile", "DIR": src / "adir", "CLIP": clip, "VIDEO": video, "SYS": UNWRITABLE}
 
 
 def _tree(root):
@@ -90,6 +103,10 @@ def _expand(arg, inputs, work):
 
 @pytest.mark.parametrize("command, args, message", CASES, ids=[f"{c}:{' '.join(a)}" for c, a, _ in CASES])
 def test_bad_input_is_one_error_line_exit_2_nothing_written(command, args, message, inputs, tmp_path, capsys, monkeypatch):
+    from smashg_torch.cli import can_create_in
+
+    if any(a.startswith("SYS/") for a in args) and (not UNWRITABLE.is_dir() or can_create_in(UNWRITABLE)):
+        pytest.skip("needs a folder nobody can write to (Linux /sys)")
     work = tmp_path / "work"
     work.mkdir()
     monkeypatch.chdir(work)  # demo's default --out / --data are relative: they must not appear here

@@ -59,6 +59,7 @@ TRAIN_CASES = [
     (["model=rff", "model.params.n_features=1000000000"], "n_features must be an integer >= 1 and <= 100000"),
     (["checkpoint_dir=FILE"], "is an existing file"),
     (["checkpoint_dir=FILE/sub/ck"], "is a file"),
+    (["checkpoint_dir=/sys/smashg-ck"], "cannot be written"),  # EPERM even for root; os.access says yes
 ]
 
 
@@ -87,6 +88,7 @@ EVALUATE_CASES = [
     (["k=0"], "must be an integer >= 1 and <= 1000"),
     (["out=FILE"], "is an existing file"),
     (["out=FILE/sub/out"], "is a file"),
+    (["out=/sys/smashg-out"], "cannot be written"),
     (["trainer.lr=nan"], "trainer.lr must be a finite number > 0"),
     (["model=krr", "model.params.alpha=inf"], "alpha must be positive (a finite number > 0)"),
 ]

@@ -95,7 +95,9 @@ def test_missing_checkpoint_is_one_clear_line(tmp_path):
     (["--gesture", "ok", "--model", "kr"], "gp, krr, node, rff)"),
     (["--gesture", "ok", "--rollout-steps", "0"], "steps must be an integer >= 1"),
     (["--gesture", "ok", "--rollout-steps", "3", "--delta", "-1"], "delta must be positive"),
-    (["--gesture", "ok", "--opset", "3"], "ONNX export failed (opset 3)"),
+    (["--gesture", "ok", "--opset", "3"], "opset must be in 13..20, got 3"),
+    (["--gesture", "ok", "--opset", "1"], "opset must be in 13..20, got 1"),
+    (["--gesture", "ok", "--opset", "99"], "opset must be in 13..20"),
 ])
 def test_command_bad_input(checkpoints, capsys, args, message):
     root, _ = checkpoints
