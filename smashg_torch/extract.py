@@ -18,6 +18,7 @@ from .pose.adapter import load_adapter
 from .pose.backend import available_backends
 from .pose.extract import FILTERS, LONG_GAP_POLICIES, ExtractOptions, extract
 from .pose.filters import DEFAULT_BETA, DEFAULT_MIN_CUTOFF
+from .pose.wire import resolve_token
 
 #: --help: this docstring's usage, then the library's description (its module docstring from "INPUT" on)
 DESCRIPTION = __doc__.partition("(Inputs, the clip format,")[0] + "INPUT" + _extract.__doc__.partition("\nINPUT")[2]
@@ -32,7 +33,9 @@ def parse_args(argv=None):
     p.add_argument("--fps", type=float, default=None, help="frame rate of the source (images: default 30; videos: read from the file)")
     p.add_argument("--backend", default="mediapipe", help=f"pose backend: {', '.join(available_backends())} (default: mediapipe)")
     p.add_argument("--server", default=None, help="HOST:PORT of a 'python -m smashg_torch.serve' server (--backend remote)")
-    p.add_argument("--token", default=None, help="shared token of the remote server")
+    p.add_argument("--token-file", default=None,
+                   help="file whose first line is the remote server's token (default: $SMASHG_POSE_TOKEN if set)")
+    p.add_argument("--token", default=None, help="the token itself (other local users can read it in ps: prefer --token-file)")
     p.add_argument("--device", default="cpu", choices=("cpu", "cuda"), help="onnxruntime device for the local backends (default: cpu)")
     p.add_argument("--threads", type=int, default=None, help="onnxruntime threads (default: onnxruntime's choice)")
     p.add_argument("--tracking", action=argparse.BooleanOptionalAction, default=True,
@@ -60,7 +63,7 @@ def run(args) -> Dataset:
                              handedness=args.handedness, mirrored_input=args.mirrored_input, mirror=args.mirror)
     return extract(args.input, args.out, label=args.label, backend=args.backend, options=options, overwrite=args.overwrite,
                    skip_bad=args.skip_bad, progress=args.progress, tracking=args.tracking, device=args.device,
-                   threads=args.threads, server=args.server, token=args.token,
+                   threads=args.threads, server=args.server, token=resolve_token(args.token, args.token_file),
                    adapter=load_adapter(args.adapter) if args.adapter else None)
 
 

@@ -27,6 +27,7 @@ from .analysis.live import LiveSettings, load_gesture_models, run_live, update_l
 from .cli import ArgumentParser, user_errors
 from .pose.adapter import load_adapter
 from .pose.extract import make_backend
+from .pose.wire import resolve_token
 
 BACKENDS = {"onnx": "mediapipe", "onnx-lite": "mediapipe-lite", "mediapipe": "mediapipe", "mediapipe-lite": "mediapipe-lite",
             "remote": "remote"}
@@ -40,7 +41,9 @@ def parse_args(argv=None):
     p.add_argument("--backend", default="onnx", choices=sorted(BACKENDS),
                    help="pose backend: onnx (the shipped MediaPipe models; onnx-lite the small one) or remote (default: onnx)")
     p.add_argument("--server", default=None, help="HOST:PORT of a 'python -m smashg_torch.serve' server (--backend remote)")
-    p.add_argument("--token", default=None, help="shared token of the remote server")
+    p.add_argument("--token-file", default=None,
+                   help="file whose first line is the remote server's token (default: $SMASHG_POSE_TOKEN if set)")
+    p.add_argument("--token", default=None, help="the token itself (other local users can read it in ps: prefer --token-file)")
     p.add_argument("--models", default="checkpoints", help="checkpoints folder: <models>/<gesture>/<model>/ (default: checkpoints)")
     p.add_argument("--model", default=DEFAULT_MODEL, help=f"which model of each gesture (default: {DEFAULT_MODEL})")
     p.add_argument("--realtime", action="store_true", help="play a file at its frame rate, dropping frames when behind")
@@ -69,7 +72,7 @@ def run(args):
     settings = LiveSettings(window=args.window, confidence=args.confidence, hold=args.hold, onset_mm=args.onset_mm,
                             model_fps=next(iter(models.values())).info.get("fps", 15.0) or 15.0).check()
     estimator = make_backend(BACKENDS[args.backend], tracking=True, device=args.device, threads=args.threads,
-                             server=args.server, token=args.token)
+                             server=args.server, token=resolve_token(args.token, args.token_file))
 
     def log(update, latency, pose_ms):
         if not args.quiet or update.new_decision:

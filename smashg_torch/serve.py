@@ -1,6 +1,6 @@
 """A hand pose server: JPEG/PNG frames in, hand landmarks (JSON) out, over TCP.
 
-    python -m smashg_torch.serve --host 127.0.0.1 --port 3333 [--model full|lite] [--token T]
+    python -m smashg_torch.serve --host 127.0.0.1 --port 3333 [--model full|lite] [--token-file FILE]
                                  [--max-bytes N] [--workers N] [--device cpu|cuda]
 
 Clients: ``smashg_torch.pose.remote.RemoteHands`` (the ``remote`` pose backend), e.g.
@@ -12,13 +12,12 @@ from __future__ import annotations
 
 import argparse
 import logging
-import os
 import sys
 
 from .cli import ArgumentParser, user_errors
 from .pose import server as _server
-from .pose.wire import DEFAULT_MAX_BYTES, DEFAULT_PORT
-from .pose.server import DEFAULT_MAX_PIXELS, TOKEN_ENV, PoseServer, log, serve_until_signal
+from .pose.server import DEFAULT_MAX_PIXELS, PoseServer, log, serve_until_signal
+from .pose.wire import DEFAULT_MAX_BYTES, DEFAULT_PORT, TOKEN_ENV, resolve_token
 
 #: --help: this docstring's usage, then the server's wire format and behaviour (its module docstring after the summary)
 DESCRIPTION = __doc__.partition("(Wire format and behaviour:")[0] + _server.__doc__.partition("\n\n")[2]
@@ -32,7 +31,9 @@ def parse_args(argv=None):
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default: 127.0.0.1, this machine only)")
     p.add_argument("--port", type=int, default=DEFAULT_PORT, help=f"TCP port, 0 for any free one (default: {DEFAULT_PORT})")
     p.add_argument("--model", default="full", choices=("full", "lite"), help="landmark network (default: full)")
-    p.add_argument("--token", default=None, help=f"shared token clients must send (default: ${TOKEN_ENV} if set, else none)")
+    p.add_argument("--token-file", default=None,
+                   help=f"file whose first line is the shared token clients must send (default: ${TOKEN_ENV} if set, else none)")
+    p.add_argument("--token", default=None, help="the token itself (other local users can read it in ps: prefer --token-file)")
     p.add_argument("--max-bytes", type=int, default=DEFAULT_MAX_BYTES, help="largest message accepted, bytes (default: %(default)s)")
     p.add_argument("--max-pixels", type=int, default=DEFAULT_MAX_PIXELS, help="largest image accepted, pixels (default: %(default)s)")
     p.add_argument("--workers", type=int, default=2, help="estimator threads (default: 2)")
@@ -59,7 +60,7 @@ def parse_args(argv=None):
 def run(args) -> None:
     logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO, format="%(asctime)s %(levelname)s %(message)s",
                         stream=sys.stderr)
-    token = args.token if args.token is not None else os.environ.get(TOKEN_ENV) or None
+    token = resolve_token(args.token, args.token_file)
     server = PoseServer(args.host, args.port, token=token, **{k: getattr(args, k) for k in SETTINGS})
     server.load_models()
     if token is None and args.host not in ("127.0.0.1", "localhost", "::1"):

@@ -42,8 +42,14 @@ Behaviour:
   dropped; the queued work of a connection that goes away is cancelled (work already running
   on a worker finishes); an undecodable image gets an ERROR for that request only; every other
   connection is served as before;
-- ``--token`` (or the environment variable ``SMASHG_POSE_TOKEN``): clients must send it in an
-  AUTH message first (compared in constant time); HEALTH is answered without it. The token is
+- one client is an address group (:func:`address_group`): all of 127.0.0.0/8 is one, an IPv6
+  address counts as its /64; only real requests (AUTH, HEALTH, ESTIMATE) count as activity, an
+  unknown message type is answered ``bad_request`` and keeps no slot alive;
+- ``--token-file`` (or the environment variable ``SMASHG_POSE_TOKEN``, or ``--token``, which
+  other local users can read in ``ps``): clients must send it in an AUTH message first
+  (compared in constant time); HEALTH is answered without it. A wrong token is answered after
+  half a second, doubled with every failure from the same address group in the last minute (at
+  most 8 s), and the connection is closed. The token is
   not encryption: across untrusted networks, tunnel the port (ssh -L, a VPN or a TLS proxy).
 """
 from __future__ import annotations
@@ -114,7 +120,28 @@ DEFAULT_MAX_PIXELS = 4096 * 4096
 MIN_SIDE = 8
 #: the largest AUTH or HEALTH payload (a token)
 MAX_CONTROL_BYTES = 4096
-TOKEN_ENV = "SMASHG_POSE_TOKEN"
+#: a wrong token is answered after WRONG_TOKEN_DELAY seconds, doubled for every other failure
+#: from the same addresses in the last WRONG_TOKEN_WINDOW seconds, at most WRONG_TOKEN_MAX_DELAY
+WRONG_TOKEN_DELAY, WRONG_TOKEN_MAX_DELAY, WRONG_TOKEN_WINDOW = 0.5, 8.0, 60.0
+
+
+def address_group(ip: str) -> str:
+    """The addresses counted as one client for the per-address cap and the wrong-token delay:
+    all of 127.0.0.0/8 (and ::1) is one, an IPv6 address counts as its /64 (one host holds a
+    whole /64), an IPv4-mapped IPv6 address as its IPv4 address; anything unparsable as itself."""
+    import ipaddress
+
+    try:
+        addr = ipaddress.ip_address(ip.strip("[]").split("%")[0])
+    except ValueError:
+        return ip
+    if isinstance(addr, ipaddress.IPv6Address) and addr.ipv4_mapped is not None:
+        addr = addr.ipv4_mapped
+    if addr.is_loopback:
+        return "loopback"
+    if isinstance(addr, ipaddress.IPv6Address):
+        return str(ipaddress.ip_network(f"{addr}/64", strict=False))
+    return str(addr)
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 JPEG_SOI = b"\xff\xd8"
@@ -291,6 +318,7 @@ class PoseServer:
         self.host, self.port = host, port
         self.model, self.device = model, device
         self.token = token.encode("utf-8") if token is not None else None
+        self._auth_failures: dict[str, list[float]] = {}
         self.max_bytes, self.max_pixels = max_bytes, max_pixels
         self.workers = workers
         self.threads = threads if threads is not None else max(1, (os.cpu_count() or 1) // workers)
@@ -364,11 +392,25 @@ class PoseServer:
             "queued_bytes": self._queued_bytes, "evicted": self.stats["evicted"], "refused": self.stats["refused"],
         }
 
+    def _wrong_token_delay(self, group: str) -> float:
+        """Seconds to wait before answering a wrong token from the address ``group``: doubling
+        from :data:`WRONG_TOKEN_DELAY` with each failure from it in the last
+        :data:`WRONG_TOKEN_WINDOW` seconds, at most :data:`WRONG_TOKEN_MAX_DELAY`. With at most
+        ``--max-per-ip`` connections from a group, guessing runs at a few tokens a second at most."""
+        now = time.monotonic()
+        recent = [t for t in self._auth_failures.get(group, []) if now - t < WRONG_TOKEN_WINDOW]
+        recent.append(now)
+        self._auth_failures[group] = recent[-64:]
+        if len(self._auth_failures) > 4096:  # forget the oldest groups
+            for key in sorted(self._auth_failures, key=lambda k: self._auth_failures[k][-1])[:1024]:
+                del self._auth_failures[key]
+        return min(WRONG_TOKEN_DELAY * 2 ** (len(recent) - 1), WRONG_TOKEN_MAX_DELAY)
+
     # --- connections ------------------------------------------------------------------------------
     async def _handle(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         peer = writer.get_extra_info("peername")
         peer = f"{peer[0]}:{peer[1]}" if isinstance(peer, tuple) else str(peer)
-        ip = peer.rpartition(":")[0] or peer
+        ip = address_group(peer.rpartition(":")[0] or peer)
         conn = _Connection(reader, writer, asyncio.Semaphore(self.max_in_flight), peer, authenticated=self.token is None,
                            write_timeout=self.write_timeout, ip=ip, handler=asyncio.current_task())
         self.stats["connections"] += 1
@@ -537,7 +579,7 @@ class PoseServer:
                     return
                 finally:
                     conn.reading = False
-                conn.last_active = time.monotonic()
+                last_active, conn.last_active = conn.last_active, time.monotonic()
 
                 if msg_type == HEALTH:
                     if self.token is None:
@@ -547,7 +589,8 @@ class PoseServer:
                     if self.token is None or hmac.compare_digest(payload, self.token):
                         conn.authenticated = conn.proven = True
                         await conn.send(OK, request_id, {"ok": True})
-                    else:
+                    else:  # slowed, more with every recent failure from the same addresses
+                        await asyncio.sleep(self._wrong_token_delay(conn.ip))
                         await self._protocol_error(conn, request_id, "unauthorized", "wrong token")
                         return
                 elif msg_type == ESTIMATE:
@@ -556,8 +599,8 @@ class PoseServer:
                     conn.tasks.add(task)
                     task.add_done_callback(conn.tasks.discard)
                     released = True  # the task releases the slot and the reserved bytes
-                else:
-                    conn.proven = True
+                else:  # not a request: it neither proves the connection nor keeps it active
+                    conn.last_active = last_active
                     self.stats["errors"] += 1
                     await conn.error(request_id, "bad_request", f"unknown message type {msg_type}")
             finally:

@@ -75,3 +75,35 @@ def pack(msg_type: int, request_id: int, payload: bytes = b"", flags: int = 0) -
 def unpack_header(data: bytes) -> tuple[bytes, int, int, int, int, int]:
     """(magic, version, type, flags, id, length) of a 16-byte header."""
     return HEADER.unpack(data)
+
+
+#: the environment variable that holds the pose server's token (server and clients)
+TOKEN_ENV = "SMASHG_POSE_TOKEN"
+
+
+def resolve_token(token: str | None = None, token_file=None) -> str | None:
+    """The shared token: ``--token`` if given (visible to other local users in ``ps``), else the
+    first line of ``--token-file``, else ``$SMASHG_POSE_TOKEN``, else None. An unreadable or
+    empty file is a :class:`~smashg_torch.errors.ConfigError`."""
+    import os
+    from pathlib import Path
+
+    from ..errors import ConfigError
+
+    if token is not None and token_file is not None:
+        raise ConfigError("give --token or --token-file, not both")
+    if token is not None:
+        return token
+    if token_file is not None:
+        try:
+            if Path(token_file).stat().st_size > 4096:
+                raise ConfigError(f"--token-file {token_file}: larger than a token (4096 bytes)")
+            text = Path(token_file).read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ConfigError(f"--token-file {token_file}: cannot be read ({getattr(exc, 'strerror', None) or exc})") from None
+        value = text.splitlines()[0].strip() if text.strip() else ""
+        if not value:
+            raise ConfigError(f"--token-file {token_file}: empty")
+        return value
+    return os.environ.get(TOKEN_ENV) or None
+

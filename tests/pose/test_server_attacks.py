@@ -461,3 +461,93 @@ def test_a_flood_of_garbage_clients_logs_a_bounded_number_of_lines(server, caplo
         per_template[r.msg] = per_template.get(r.msg, 0) + 1
     assert per_template and max(per_template.values()) <= 20, per_template
     assert len(lines) < 60 * 2  # without the limit: connected + refused + closed for each of the 60
+
+
+# --- (e) address groups, unknown messages, token guessing ------------------------------------------
+def test_address_groups():
+    from smashg_torch.pose.server import address_group
+
+    assert address_group("127.0.0.1") == address_group("127.0.0.2") == address_group("127.1.2.3") == address_group("::1")
+    assert address_group("2001:db8::1") == address_group("2001:db8::ffff:2") == "2001:db8::/64"
+    assert address_group("2001:db8:0:1::1") != address_group("2001:db8::1")
+    assert address_group("::ffff:10.0.0.1") == address_group("10.0.0.1") == "10.0.0.1"
+    assert address_group("10.0.0.1") != address_group("10.0.0.2") and address_group("not an ip") == "not an ip"
+
+
+def test_unknown_messages_from_other_loopback_addresses_do_not_lock_a_client_out():
+    """Sockets on 127.0.0.1 and 127.0.0.2 sending an unknown message type every 0.2 s: they count
+    as one address (the cap), prove nothing and keep no slot, so a client from 127.0.0.3 gets in."""
+    with ServerThread(workers=1, threads=1, max_clients=64, max_per_ip=4, evict_after=0.5, read_timeout=2.0) as srv:
+        held = []
+        for k in range(4):
+            s = socket.socket()
+            s.settimeout(5)
+            s.bind((f"127.0.0.{1 + k % 2}", 0))
+            s.connect(srv.address)
+            held.append(s)
+        stop = threading.Event()
+
+        def chatter():
+            while not stop.is_set():
+                for s in held:
+                    try:
+                        s.sendall(pack(99, 7))
+                    except OSError:
+                        pass
+                time.sleep(0.2)
+
+        t = threading.Thread(target=chatter, daemon=True)
+        t.start()
+        try:
+            time.sleep(0.8)  # older than evict_after, and chattering
+            good = socket.socket()
+            good.settimeout(5)
+            good.bind(("127.0.0.3", 0))
+            good.connect(srv.address)
+            good.sendall(pack(HEALTH, 1))
+            answer = read_message(good)
+            assert answer is not None and answer[0] == HEALTH_REPLY, answer
+            good.close()
+            assert srv.pose_server.health()["evicted"] >= 1
+        finally:
+            stop.set()
+            t.join(2)
+            for s in held:
+                s.close()
+
+
+def test_wrong_tokens_are_slowed_more_with_every_failure(monkeypatch):
+    from smashg_torch.pose import server as server_module
+
+    monkeypatch.setattr(server_module, "WRONG_TOKEN_DELAY", 0.1)
+    with ServerThread(workers=1, threads=1, token="right", read_timeout=5.0) as srv:
+        took = []
+        for _ in range(4):
+            s = raw(srv.address)
+            t0 = time.monotonic()
+            s.sendall(pack(AUTH, 1, b"guess"))
+            msg_type, flags, _, body = read_message(s)
+            took.append(time.monotonic() - t0)
+            assert msg_type == ERROR and body["code"] == "unauthorized" and flags & FLAG_CLOSE
+            s.close()
+        # 0.1, 0.2, 0.4, 0.8 s: doubling with each failure from the same addresses
+        assert took[0] >= 0.09 and took[3] >= 0.75 and took[3] > 3 * took[0], took
+        good_answer(srv, token="right")
+
+
+def test_the_token_comes_from_a_file_or_the_environment(tmp_path, monkeypatch):
+    from smashg_torch.pose.wire import TOKEN_ENV, resolve_token
+
+    monkeypatch.delenv(TOKEN_ENV, raising=False)
+    assert resolve_token() is None
+    monkeypatch.setenv(TOKEN_ENV, "from-env")
+    assert resolve_token() == "from-env"
+    (tmp_path / "tok").write_text("from-file\n")
+    assert resolve_token(token_file=tmp_path / "tok") == "from-file"
+    assert resolve_token("given") == "given"
+    (tmp_path / "empty").write_text("\n")
+    for bad, message in ((tmp_path / "empty", "empty"), (tmp_path / "none", "cannot be read")):
+        with pytest.raises(ConfigError, match=message):
+            resolve_token(token_file=bad)
+    with pytest.raises(ConfigError, match="not both"):
+        resolve_token("a", tmp_path / "tok")
