@@ -147,6 +147,9 @@ PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 JPEG_SOI = b"\xff\xd8"
 #: segments image_dimensions walks before it gives up on a JPEG (real files have a few dozen)
 MAX_JPEG_SEGMENTS = 1024
+#: start-of-scan markers a JPEG may hold (a progressive file has about 10; each scan is a decode
+#: pass over the whole image, so a file repeating its last scan 1000 times took 40 s)
+MAX_JPEG_SCANS = 64
 
 
 class BadImage(ValueError):
@@ -156,13 +159,22 @@ class BadImage(ValueError):
 def image_dimensions(data: bytes) -> tuple[str, int, int]:
     """(format, width, height) read from a PNG or JPEG header without decoding the image.
 
-    Raises ValueError for anything else (or a truncated header)."""
+    Raises ValueError for anything else (or a truncated header). The JPEG walk follows
+    libjpeg's reading of markers where it matters: ``FF 00`` (a stuffed zero) is not a segment
+    -- libjpeg skips it and reads on, so a walk that took it for one could be steered to a decoy
+    frame header -- and is refused; so is a file with more than :data:`MAX_JPEG_SCANS`
+    start-of-scan markers (counted over the whole file: inside entropy-coded data ``FF`` is
+    always followed by ``00`` or a restart marker, so ``FF DA`` is a real marker or lies in a
+    header segment, and the count is an upper bound)."""
     if data[:8] == PNG_SIGNATURE:
         if len(data) < 24 or data[12:16] != b"IHDR":
             raise ValueError("truncated PNG header")
         width, height = struct.unpack(">II", data[16:24])
         return "png", int(width), int(height)
     if data[:2] == JPEG_SOI:
+        scans = data.count(b"\xff\xda")
+        if scans > MAX_JPEG_SCANS:
+            raise ValueError(f"malformed JPEG ({scans} scans, at most {MAX_JPEG_SCANS})")
         # Real JPEGs have a few dozen segments before the frame header; the walk is bounded so that
         # a payload made of millions of tiny segments or fill bytes costs microseconds, not seconds.
         view = memoryview(data)
@@ -179,6 +191,8 @@ def image_dimensions(data: bytes) -> tuple[str, int, int]:
                     raise ValueError("malformed JPEG (a run of fill bytes)")
                 i += int(run.argmax()) - 1
                 continue
+            if marker == 0x00:  # a stuffed zero: libjpeg skips it, it is no segment
+                raise ValueError("malformed JPEG (FF 00 outside entropy-coded data)")
             if marker in (0x01, *range(0xD0, 0xD8)):  # markers without a length
                 i += 2
                 continue

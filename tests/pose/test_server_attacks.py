@@ -551,3 +551,29 @@ def test_the_token_comes_from_a_file_or_the_environment(tmp_path, monkeypatch):
             resolve_token(token_file=bad)
     with pytest.raises(ConfigError, match="not both"):
         resolve_token("a", tmp_path / "tok")
+
+
+def test_jpeg_walk_reads_markers_as_libjpeg_does():
+    """FF 00 is no segment for libjpeg: a walk that took its next two bytes as a length would
+    jump into the real frame header and read a decoy 16x16 there, while libjpeg decodes
+    16384x16384. Refused instead."""
+    real_sof = b"\xff\xc0\x00\x11\x08\x40\x00\x40\x00\x03" + b"\x01\x11\x00\xff\xc0\x00\x11\x08\x00\x10\x00\x10"
+    payload = b"\xff\xd8" + b"\xff\x00\x00\x0f" + real_sof + b"\x00" * 16
+    assert payload[2 + 2 + 0x0f:2 + 2 + 0x0f + 2] == b"\xff\xc0"  # where a walk that trusted FF 00 lands: the decoy
+    with pytest.raises(ValueError, match="FF 00"):
+        image_dimensions(payload)
+
+
+def test_a_jpeg_repeating_its_last_scan_is_refused_before_decoding():
+    img = cv2.imdecode(np.frombuffer(PHOTO_BYTES, np.uint8), cv2.IMREAD_COLOR)
+    ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_PROGRESSIVE, 1])
+    progressive = buf.tobytes()
+    assert 2 <= progressive.count(b"\xff\xda") <= 16
+    assert image_dimensions(progressive) == ("jpeg", 640, 480)  # a real progressive photo is fine
+    last = progressive.rindex(b"\xff\xda")
+    repeated = progressive[:last] + progressive[last:-2] * 200 + b"\xff\xd9"
+    assert cv2.imdecode(np.frombuffer(repeated, np.uint8), cv2.IMREAD_COLOR) is not None  # libjpeg would decode it, slowly
+    t0 = time.perf_counter()
+    with pytest.raises(ValueError, match="scans"):
+        image_dimensions(repeated)
+    assert time.perf_counter() - t0 < 0.05
