@@ -10,7 +10,8 @@ distances and angles kept out of the shipped data; left and right hands), and th
 through exactly what ``python -m smashg_torch.live --source VIDEO`` runs: the shipped pose
 network with tracking, the live recogniser, no skeleton adapter. A clip is decided correctly
 when live's first decision is its gesture; "at" is the decision frame over the clip's frames.
-Prints one markdown table (per gesture and overall) and writes ``OUT/closed_loop.json``.
+Prints two markdown tables (per gesture and overall; per appearance setting: background,
+lighting, skin, camera distance) and writes ``OUT/closed_loop.json``.
 """
 from __future__ import annotations
 
@@ -96,6 +97,11 @@ def main(argv=None) -> int:
         print(f"| {g} | {k}/{n} | {at:.2f} | {wrong(sel)} | {found(sel):.0%} |")
     k, n, at = summary(rows)
     print(f"| **all** | **{k}/{n} ({100 * k / n:.0f}%)** | **{at:.2f}** | {wrong(rows)} | {found(rows):.0%} |")
+    print("\n| setting | clips | decided correctly | hand found (frames) |\n|---|---:|---:|---:|")
+    for factor in ("background", "lighting", "skin", "distance"):
+        for value in sorted({r["appearance"][factor] for r in rows}, key=str):
+            sel = [r for r in rows if r["appearance"][factor] == value]
+            print(f"| {factor} {value} | {len(sel)} | {summary(sel)[0]}/{len(sel)} | {found(sel):.0%} |")
     (out / "closed_loop.json").write_text(json.dumps({"checkpoints": args.checkpoints, "model": args.model, "seed": args.seed,
                                                       "rows": rows, "correct": k, "clips": n, "mean_at": at}, indent=1))
     print(f"\n{n} held-out-appearance clips, {time.perf_counter() - t0:.0f} s; wrote {out}/closed_loop.json", file=sys.stderr)

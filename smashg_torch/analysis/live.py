@@ -21,10 +21,10 @@ The recogniser (:class:`LiveRecogniser`):
   so a resting hand that drifts or is put down elsewhere is not a gesture. A gesture moving
   faster than about ``still_mm / (settle / 2)`` mm a frame at its peak (0.3 by default; the
   built-in clips' slowest peak is 1.8) is never taken for such a drift;
-- the **scores** are the batch recogniser's over the last ``window`` frames from the resting
-  frames before the onset on: when every model has a likelihood (eflow, the default), each
-  model's mean ``-log p(z[t+h] | z[t])`` (:func:`smashg_torch.analysis.recognition.likelihood_terms`,
-  ``h`` the model's horizon); otherwise its mean squared one-step residual, standardised units
+- the **scores** are the batch recogniser's over the last ``window`` - 1 scored starts from the
+  resting frames before the onset on: when every model has a likelihood (eflow, the default),
+  each model's mean ``-log p(z[t+h] | z[t])`` (:func:`smashg_torch.analysis.recognition.likelihood_terms`,
+  ``h`` the model's horizon; the window then holds ``window + h - 1`` frames); otherwise its mean squared one-step residual, standardised units
   (:func:`smashg_torch.analysis.recognition.one_step_score`);
 - the **confidence** is how sure the best model beats the second best on these pairs: the
   one-sided normal probability of the paired residual differences' mean, ``Phi(mean(d) /
@@ -180,10 +180,14 @@ class LiveRecogniser:
             raise SmashgError("live recognition needs hand models (trained on keypoints), not state models")
         self.models = dict(models)
         self.settings = (settings or LiveSettings()).check()
-        from .recognition import has_likelihood
+        from .recognition import has_likelihood, likelihood_horizon
 
         #: how the window is scored: by likelihood when every model has one (as ``evaluate``'s auto)
         self.method = "likelihood" if all(has_likelihood(m) for m in self.models.values()) else "one_step"
+        #: frames in the sliding window: ``window`` - 1 scored starts at every model's horizon
+        #: (``window`` frames for one-step scores, ``window + h - 1`` for a likelihood h frames ahead)
+        self.frames_in_window = self.settings.window + (
+            max(likelihood_horizon(m) for m in self.models.values()) - 1 if self.method == "likelihood" else 0)
         self.decisions: list[tuple[str, int, int]] = []  # (gesture, onset, decision frame)
         self.reset()
 
@@ -243,7 +247,7 @@ class LiveRecogniser:
         return moved
 
     def _window_clip(self) -> Clip:
-        kp = np.stack(self._frames[-self.settings.window:])
+        kp = np.stack(self._frames[-self.frames_in_window:])
         mask = np.isfinite(kp).all(axis=(1, 2))
         return Clip("live", "live", mask, keypoints=kp, fps=self.settings.model_fps)
 
@@ -259,8 +263,8 @@ class LiveRecogniser:
         else:
             self._frames.append(kp)
             self._since += 1
-            if len(self._frames) > 4 * s.window:
-                del self._frames[: -s.window]
+            if len(self._frames) > 4 * self.frames_in_window:
+                del self._frames[: -self.frames_in_window]
         clip = self._window_clip()
         best, conf, scores, new = None, 0.5, {}, False
         if int((clip.mask[:-1] & clip.mask[1:]).sum()) >= 1:

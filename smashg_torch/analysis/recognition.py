@@ -3,7 +3,7 @@
 In: one trained model per gesture and a clip. Out: the recognised gesture and every model's
 score -- lowest mean squared one-step residual (:func:`recognise`), or highest mean
 log-likelihood ``log p(z[t+h] | z[t])`` for models that have one (:func:`recognise_by`; ``h``
-is the model's own horizon, 5 frames for eflow) --, confusion matrices of
+is the model's own horizon, 8 frames for eflow) --, confusion matrices of
 (true, recognised) pairs, and their heat map (:func:`plot_confusion`, matplotlib, PNG).
 """
 from __future__ import annotations

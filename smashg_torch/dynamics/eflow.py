@@ -83,10 +83,11 @@ K_INIT_RANGE = (2e-3, 0.9)
 #: in training cannot give an infinite density
 LIK_VAR_FLOOR = 1e-4
 #: the likelihood's horizon (frames): a clip is scored by the density of ``z[t + h]`` given
-#: ``z[t]``. Chosen by nested leave-one-clip-out on the built-in camera data
-#: (``experiments/tune_recognition.py``: inside every outer fold, an inner leave-one-clip-out
-#: over that fold's training clips picks h from 1, 3, 5, 8; see docs/tuning.md)
-LIK_HORIZON_DEFAULT = 5
+#: ``z[t]``. The choice of ``experiments/tune_recognition.py`` on all the built-in camera data
+#: (from 1, 3, 5, 8: leave-one-clip-out 80 / 89 / 91 / 93%); the same choice made inside every
+#: outer fold by an inner leave-one-clip-out over that fold's training clips (5 or 8) scores 91%
+#: on the outer clips, the figure that is nested (docs/tuning.md)
+LIK_HORIZON_DEFAULT = 8
 
 
 def _stability_limit(coeffs) -> float:
