@@ -199,3 +199,25 @@ def test_joint_limit_metric_sees_a_finger_bent_backwards(hands):
     bad_mean, bad_share, bad_mm = V.joint_limits(bad)
     assert ok_mean < V.LIMIT_TOL_DEG and ok_share < 0.5
     assert bad_mean > 3 * ok_mean and bad_share > ok_share and bad_mm > ok_mm
+
+
+def test_a_rigid_palm_with_moving_fingers_scores_about_zero():
+    """Palm rigidity looks at the palm only: the generator's noise-free paper clip (fist to open
+    hand, the fingers travel several cm) turned and moved about scores ~0; the same clip with
+    one knuckle pushed 5 mm in half of its frames does not."""
+    from smashg_torch.analysis.validity import palm_rigidity
+    from smashg_torch.data.synthetic import generate_dataset
+    from smashg_torch.features import euler_to_matrix
+
+    clip = next(c for c in generate_dataset(n_clips=1, seed=3).clips if c.label == "paper")
+    kp = np.asarray(clip.extra["keypoints_clean"], dtype=np.float64)
+    assert np.linalg.norm(kp[-1, 8] - kp[0, 8] - (kp[-1, 0] - kp[0, 0])) > 0.03  # the index tip moves > 3 cm
+    T = len(kp)
+    import torch
+
+    R = euler_to_matrix(torch.as_tensor(np.stack([np.linspace(0, 0.6, T), np.linspace(0, -0.4, T), np.linspace(0, 0.3, T)], axis=1))).numpy()
+    moved = np.einsum("tij,tkj->tki", R, kp) + np.linspace(0, 0.1, T)[:, None, None]
+    assert palm_rigidity(moved) < 0.05  # mm
+    bent = moved.copy()
+    bent[: T // 2, 5] += 0.005  # the index knuckle, 5 mm off in half the frames
+    assert palm_rigidity(bent) > 0.5
