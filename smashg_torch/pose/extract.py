@@ -197,12 +197,39 @@ def open_frames(source: Source, every: int = 1, fps: float | None = None) -> Fra
 
     def image_frames():
         for k, f in enumerate(files):
+            check_image_size(f)
             img = cv2.imread(str(f), cv2.IMREAD_COLOR)
             if img is None:
                 raise ExtractError(f"{f}: cannot read it as an image")
             yield k * every, img
 
     return FrameStream(image_frames(), fps if fps is not None else DEFAULT_FPS, fps is not None, len(files))
+
+
+#: the most pixels an input image may have (as the pose server's ``--max-pixels``): a 48 kB 1-bit
+#: PNG can declare 20000x20000 and take 2.5 GB to decode
+MAX_IMAGE_PIXELS = 4096 * 4096
+
+
+def check_image_size(path) -> None:
+    """Refuse a PNG or JPEG whose header declares more than :data:`MAX_IMAGE_PIXELS`, or whose
+    size cannot be read from its header, before it is decoded (other formats: OpenCV's own
+    limit)."""
+    from .server import JPEG_SOI, PNG_SIGNATURE, image_dimensions
+
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(1 << 20)
+    except OSError as exc:
+        raise ExtractError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    if not (head[:8] == PNG_SIGNATURE or head[:2] == JPEG_SOI):
+        return
+    try:
+        _, width, height = image_dimensions(head)
+    except ValueError as exc:
+        raise ExtractError(f"{path}: cannot read the image's size from its header ({exc})") from None
+    if width * height > MAX_IMAGE_PIXELS:
+        raise ExtractError(f"{path}: {width}x{height} pixels, more than the {MAX_IMAGE_PIXELS} allowed (4096x4096)")
 
 
 # --- options and per-clip processing ------------------------------------------------------------

@@ -71,6 +71,8 @@ CASES = [
     # extract: numbers that were accepted
     ("extract", ["VIDEO", "--out", "T/ds", "--threads", "-1"], "--threads must be an integer >= 1"),
     ("extract", ["VIDEO", "--out", "T/ds", "--filter", "one-euro", "--beta", "inf"], "finite --min-cutoff > 0 and --beta >= 0"),
+    # an image whose header declares 20000x20000 (a 1-bit PNG of that size is 48 kB and decodes to 2.5 GB)
+    ("extract", ["HUGE", "--out", "T/ds", "--fps", "30"], "20000x20000 pixels, more than the 16777216 allowed"),
 ]
 UNWRITABLE = Path("/sys")
 
@@ -85,7 +87,14 @@ def inputs(tmp_path):
     clip = save_clip(Clip(name="ok_000", label="ok", mask=np.ones(6, bool), keypoints=kp, fps=15.0, handedness="left"),
                      src / "clip.npz")
     video = write_video(src / "v.mp4", [np.zeros((32, 32, 3), np.uint8)] * 3)
-    return {"FILE": src / "afile", "DIR": src / "adir", "CLIP": clip, "VIDEO": video, "SYS": UNWRITABLE}
+    import struct
+    import zlib
+
+    ihdr = struct.pack(">IIBBBBB", 20000, 20000, 1, 0, 0, 0, 0)  # 1-bit greyscale
+    chunk = lambda kind, data: struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+    (src / "huge.png").write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(b"")) + chunk(b"IEND", b""))
+    return {"FILE": src / "afile", "DIR": src / "adir", "CLIP": clip, "VIDEO": video, "SYS": UNWRITABLE,
+            "HUGE": src / "huge.png"}
 
 
 def _tree(root):
