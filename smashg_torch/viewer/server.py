@@ -45,8 +45,56 @@ def _static_bytes(name: str) -> bytes:
     return resources.files("smashg_torch.viewer").joinpath("static", *name.split("/")).read_bytes()
 
 
+#: seconds a connection may take to send its request (and to read an answer) before it is closed
+SOCKET_TIMEOUT = 10.0
+#: connections handled at once; beyond that a newcomer is closed at once (503 unsent)
+MAX_CONNECTIONS = 32
+
+
+def host_allowed(host_header: str | None, bound_host: str, port: int) -> bool:
+    """Whether a request's ``Host`` header names this server: ``localhost``, an IP literal or the
+    bound host name, with the server's port. A page on another origin that re-binds its own name
+    to 127.0.0.1 (DNS rebinding) sends its own name, and is refused; a request without a Host
+    header (HTTP/1.0 tools) is let through."""
+    import ipaddress
+
+    if host_header is None:
+        return True
+    host_header = host_header.strip().lower()
+    if host_header.startswith("["):
+        name, _, rest = host_header[1:].partition("]")
+        port_text = rest[1:] if rest.startswith(":") else ""
+    else:
+        name, _, port_text = host_header.partition(":")
+    if (port_text or "80") != str(port):
+        return False
+    if name in ("localhost", bound_host.lower().strip("[]")):
+        return True
+    try:
+        ipaddress.ip_address(name)
+        return True
+    except ValueError:
+        return False
+
+
 class ViewerServer(ThreadingHTTPServer):
     daemon_threads = True
+
+    def process_request(self, request, client_address):
+        """Refuse a connection beyond :data:`MAX_CONNECTIONS` at once (no thread is started)."""
+        with self._count_lock:
+            if self._active >= MAX_CONNECTIONS:
+                self.shutdown_request(request)
+                return
+            self._active += 1
+        super().process_request(request, client_address)
+
+    def process_request_thread(self, request, client_address):
+        try:
+            super().process_request_thread(request, client_address)
+        finally:
+            with self._count_lock:
+                self._active -= 1
 
     def __init__(self, catalog: Catalog, host: str = "127.0.0.1", port: int = 8080, *, meshes: Meshes | None = None,
                  quiet: bool = True, log=None):
@@ -56,6 +104,9 @@ class ViewerServer(ThreadingHTTPServer):
         self.quiet = quiet
         self.log = log or (lambda m: print(m, file=sys.stderr, flush=True))
         self._faces: bytes | None = None
+        self._count_lock = threading.Lock()
+        self._active = 0
+        self.bound_host = host
         super().__init__((host, port), _Handler)
 
     @property
@@ -80,6 +131,7 @@ class _Handler(BaseHTTPRequestHandler):
     server: ViewerServer
     server_version = "smashg-view"
     sys_version = ""
+    timeout = SOCKET_TIMEOUT  # a half-sent request cannot hold its thread
 
     def log_message(self, fmt, *args):  # noqa: D401
         if not self.server.quiet:
@@ -99,6 +151,9 @@ class _Handler(BaseHTTPRequestHandler):
 
     # --- routing -------------------------------------------------------------------------------
     def _serve(self, head: bool):
+        if not host_allowed(self.headers.get("Host"), self.server.bound_host, self.server.server_address[1]):
+            return self._send(HTTPStatus.MISDIRECTED_REQUEST, b"this viewer answers only to its own address\n",
+                              "text/plain; charset=utf-8", head=head)
         path = urlsplit(self.path).path
         if path != unquote(path) or "\\" in path or "//" in path:
             return self._not_found(head)  # an encoded or doubled path names nothing here

@@ -174,3 +174,59 @@ def test_a_sequence_clip_gets_the_field_of_the_gesture_each_frame_belongs_to(vie
     assert len(plane["trajectory"]) == len(segments)
     a, b = (np.asarray(f["arrows"]) for f in plane["fields"])
     assert a.shape == b.shape == (15 * 15, 2) and np.abs(a - b).max() > 1e-3  # two different fields
+
+
+def _get_with_host(srv, path, host_header):
+    host, port = srv.server.server_address[:2]
+    conn = http.client.HTTPConnection(host, port, timeout=30)
+    conn.putrequest("GET", path, skip_host=True, skip_accept_encoding=True)
+    conn.putheader("Host", host_header)
+    conn.endheaders()
+    r = conn.getresponse()
+    body = r.read()
+    conn.close()
+    return r.status, body
+
+
+def test_a_page_that_rebinds_its_name_to_this_machine_is_refused(served):
+    """DNS rebinding: a page of evil.example whose name now resolves to 127.0.0.1 sends
+    Host: evil.example -- refused (421) before any clip or folder is named; our own names pass."""
+    from smashg_torch.viewer.server import host_allowed
+
+    _, _, srv = served
+    port = srv.server.server_address[1]
+    for bad in (f"evil.example:{port}", "evil.example", f"127.0.0.1:{port + 1}", f"localhost.evil.example:{port}"):
+        status, body = _get_with_host(srv, "/api/clips", bad)
+        assert status == 421 and b"clip" not in body, bad
+    for good in (f"127.0.0.1:{port}", f"localhost:{port}", f"[::1]:{port}"):
+        status, body = _get_with_host(srv, "/api/clips", good)
+        assert status == 200 and json.loads(body), good
+    assert host_allowed(None, "127.0.0.1", port)  # HTTP/1.0 tools send no Host
+    assert host_allowed("myhost:8080", "myhost", 8080) and not host_allowed("myhost:8080", "other", 8080)
+
+
+def test_half_sent_requests_time_out_and_connections_are_capped(viewer_folder, monkeypatch):
+    import socket
+    import time
+
+    from smashg_torch.viewer import server as viewer_server
+
+    monkeypatch.setattr(viewer_server._Handler, "timeout", 0.5)
+    monkeypatch.setattr(viewer_server, "MAX_CONNECTIONS", 3)
+    with ViewerThread(build_catalog([viewer_folder / "real"]), port=0) as srv:
+        address = srv.server.server_address[:2]
+        held = [socket.create_connection(address, timeout=5) for _ in range(3)]
+        for s in held:
+            s.sendall(b"GET /api/info HTTP/1.1\r\n")  # and never the rest
+        time.sleep(0.1)
+        extra = socket.create_connection(address, timeout=5)
+        assert extra.recv(100) == b""  # over the cap: closed at once
+        extra.close()
+        t0 = time.monotonic()
+        for s in held:  # each half-sent request is closed after the timeout
+            assert s.recv(100) == b""
+        assert time.monotonic() - t0 < 3
+        for s in held:
+            s.close()
+        time.sleep(0.1)
+        assert get(srv, "/api/info")[0] == 200  # and the viewer serves again
