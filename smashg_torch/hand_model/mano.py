@@ -20,6 +20,7 @@ released files (the x displacement of the right hand, not mirrored) and is multi
 from __future__ import annotations
 
 import hashlib
+import io
 import math
 import os
 import pickle
@@ -278,14 +279,48 @@ def _dense(value, key: str, path: Path) -> np.ndarray:
     raise HandModelError(f"{path}: '{key}' is not an array ({type(value).__name__})")
 
 
+#: a MANO .pkl is about 4 MB with a few thousand opcodes; these bounds are far above that
+MANO_MAX_BYTES = 64 * 2**20
+MANO_MAX_OPCODES = 1_000_000
+
+
+def prescan_pickle(data: bytes) -> None:
+    """Walk a pickle's opcodes (:func:`pickletools.genops`, nothing is built) and raise
+    :class:`_Refused` for what a MANO file never holds but an unpickler would pay for before
+    any ``find_class``: a memo index beyond the objects memoised so far (picklers number them
+    0, 1, 2, ...; a 9-byte pickle with index 2**31 made CPython allocate and zero gigabytes),
+    or more than :data:`MANO_MAX_OPCODES` opcodes."""
+    import pickletools
+
+    puts = 0
+    try:
+        for n, (op, arg, _) in enumerate(pickletools.genops(data)):
+            if n >= MANO_MAX_OPCODES:
+                raise _Refused(f"more than {MANO_MAX_OPCODES} pickle opcodes (a MANO file has a few thousand)")
+            if op.name in ("PUT", "BINPUT", "LONG_BINPUT", "GET", "BINGET", "LONG_BINGET"):
+                index = int(arg)
+                if index > puts:  # a PUT numbers the next object; a GET reads one already put
+                    raise _Refused(f"pickle memo index {index} beyond the {puts} objects memoised so far")
+                puts += op.name.endswith("PUT") and index == puts
+            elif op.name == "MEMOIZE":
+                puts += 1
+    except ValueError as exc:  # a malformed opcode stream
+        raise _Refused(f"not a well-formed pickle ({exc})") from None
+
+
 def read_mano_pkl(path: str | os.PathLike) -> dict[str, np.ndarray]:
-    """Read a MANO .pkl without chumpy -> ``{key: array}`` for :data:`REQUIRED_KEYS`, checked."""
+    """Read a MANO .pkl without chumpy -> ``{key: array}`` for :data:`REQUIRED_KEYS`, checked
+    (the file's size and opcodes first: :func:`prescan_pickle`)."""
     path = Path(path)
     if not path.is_file():
         raise HandModelError(f"{path}: MANO model file not found")
+    if path.stat().st_size > MANO_MAX_BYTES:
+        raise HandModelError(f"{path}: {path.stat().st_size} bytes, more than a MANO model file "
+                             f"({MANO_MAX_BYTES // 2**20} MB at most)")
     try:
-        with open(path, "rb") as fh:
-            data = _ManoUnpickler(fh, encoding="latin1").load()
+        raw = path.read_bytes()
+        prescan_pickle(raw)
+        data = _ManoUnpickler(io.BytesIO(raw), encoding="latin1").load()
     except _Refused as exc:
         raise HandModelError(f"{path}: {exc}") from None
     except HandModelError:

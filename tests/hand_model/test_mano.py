@@ -43,7 +43,7 @@ def _payloads(marker: Path):
 PAYLOADS = ["os.system", "builtins.eval", "runstring", "subprocess.Popen", "object array"]
 
 
-def _write_evil(folder: Path, kind: str, marker: Path):
+def _write_evil(folder: Path, kind: str, marker: Path, protocol: int = 2):
     """A MANO_LEFT.pkl with all of MANO's keys, one of them (the first) replaced by the payload."""
     if kind == "object array":  # a nested reduce inside an array's state
         arr = np.empty(2, dtype=object)
@@ -51,14 +51,16 @@ def _write_evil(folder: Path, kind: str, marker: Path):
         value, refused = arr, "an object dtype"
     else:
         value, refused = _payloads(marker)[kind]
-    path, _, _ = write_fake_mano(folder / "MANO_LEFT.pkl", replace={"v_template": value})
+    path, _, _ = write_fake_mano(folder / "MANO_LEFT.pkl", replace={"v_template": value}, protocol=protocol)
     return path, refused
 
 
+# protocol 2 names Python 3's builtins as __builtin__, protocols 3+ as builtins: both are refused
+@pytest.mark.parametrize("protocol", [2, 4])
 @pytest.mark.parametrize("kind", PAYLOADS)
-def test_malicious_pkl_is_refused_and_runs_nothing(tmp_path, kind):
+def test_malicious_pkl_is_refused_and_runs_nothing(tmp_path, kind, protocol):
     marker = tmp_path / "PWNED"
-    path, refused = _write_evil(tmp_path / "mano", kind, marker)
+    path, refused = _write_evil(tmp_path / "mano", kind, marker, protocol)
     with pytest.raises(HandModelError) as exc:
         read_mano_pkl(path)
     msg = str(exc.value)
@@ -145,3 +147,27 @@ def test_an_array_whose_data_does_not_match_its_shape_is_refused():
     stub = _ManoUnpickler(io.BytesIO(blob), encoding="latin1").load()
     with pytest.raises(_Refused, match="refusing a numpy array of shape"):
         _resolve(stub)
+
+
+def test_a_pickle_whose_memo_index_would_allocate_gigabytes_is_refused_before_unpickling(tmp_path):
+    """9 bytes: None, then LONG_BINPUT at index 2**31 -- CPython's unpickler would grow its memo to
+    that index (gigabytes, zeroed) before any find_class; the prescan refuses it first."""
+    import struct
+    import time
+
+    from smashg_torch.hand_model.mano import prescan_pickle, read_mano_pkl
+
+    bomb = tmp_path / "MANO_RIGHT.pkl"
+    bomb.write_bytes(b"\x80\x02N" + b"r" + struct.pack("<I", 2**31) + b".")
+    assert bomb.stat().st_size == 9
+    t0 = time.perf_counter()
+    with pytest.raises(HandModelError, match="memo index 2147483648"):
+        read_mano_pkl(bomb)
+    assert time.perf_counter() - t0 < 1.0
+    # a pickle that shares objects through the memo, as picklers number them, passes
+    import pickle
+
+    shared = [1.5, "x"]
+    prescan_pickle(pickle.dumps({"a": shared, "b": shared, "c": (shared, shared)}, protocol=2))
+    prescan_pickle(pickle.dumps({"a": shared, "b": shared}, protocol=0))
+    prescan_pickle(pickle.dumps({"a": shared, "b": shared}, protocol=4))
