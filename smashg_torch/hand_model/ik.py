@@ -311,7 +311,9 @@ class _BatchSolver:
             k = (X0 + A @ betas[0]).reshape(B, -1, 3)
             s, t = self.place(k, Y)
             rhs = (Y - t[:, None]).reshape(B, -1) - s[:, None] * X0  # what s A beta must explain
-            H = torch.einsum("b,bml,bmn->ln", s**2, A, A) + B * self.settings.shape_weight * eye
+            # a floor on the ridge: coefficients that move no joint (six of the built-in hand's ten)
+            # stay 0 instead of making H singular at shape_weight=0
+            H = torch.einsum("b,bml,bmn->ln", s**2, A, A) + B * max(self.settings.shape_weight, 1e-12) * eye
             g = torch.einsum("b,bml,bm->l", s, A, rhs)
             betas = torch.linalg.solve(H, g)[None]
         return betas

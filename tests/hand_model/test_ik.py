@@ -24,8 +24,9 @@ def hand():
     return load_hand_model("builtin")
 
 
-def make_sequence(model, T, rng, every=10, margin=0.0):
-    """A smooth sequence of known poses (eased between random in-limit keyframes) and its keypoints."""
+def make_sequence(model, T, rng, every=10, margin=0.0, betas=None):
+    """A smooth sequence of known poses (eased between random in-limit keyframes) and its
+    keypoints (of a hand of shape ``betas``, default the mean shape)."""
     keys = np.arange(0, T + every, every)
     key_angles = sample_angles(model.limits.double().numpy(), len(keys), rng, margin=margin)
     u = np.arange(T) / every
@@ -37,8 +38,9 @@ def make_sequence(model, T, rng, every=10, margin=0.0):
     go = Slerp(keys, Rotation.from_rotvec(rng.normal(0, 0.6, (len(keys), 3))))(np.arange(T)).as_rotvec()
     scale = rng.uniform(0.9, 1.1, T)
     transl = np.c_[rng.normal(0, 0.03, (T, 2)), rng.uniform(0.4, 0.6, T)]
+    b = None if betas is None else torch.as_tensor(np.asarray(betas, dtype=np.float64))[None].expand(T, -1)
     with torch.no_grad():
-        _, kp = model(go, hand_pose, None, scale, transl)
+        _, kp = model(go, hand_pose, b, scale, transl)
     return {"global_orient": go, "hand_pose": hand_pose, "angles": angles, "keypoints": kp.double().numpy()}
 
 
@@ -197,3 +199,27 @@ def test_an_interrupted_poses_write_leaves_the_old_file_and_no_temporary(tmp_pat
     with pytest.raises(KeyboardInterrupt):
         save_poses(out, poses)
     assert out.read_bytes() == b"old" and [p.name for p in out.parent.iterdir()] == ["poses"]
+
+
+def test_ik_recovers_shape_rotation_and_pose_of_shaped_noisy_hands(hand):
+    """Hands of random shape (the built-in model's four shape coefficients that move joints, sd 2),
+    keypoints with 0.5 mm noise: the fit finds the shape (with a light ridge), the global
+    rotation and the pose, and each of its stages is needed -- freezing the shape fit (betas
+    0: correlation 0), skipping the rotation update (mean rotation error 0.99 deg) or the pose
+    refinement after the shape fit (1.03 deg) each breaks a bound (measured: 0.95, 0.80 deg)."""
+    settings = IKSettings(shape_weight=1e-5)
+    corr, glob, err = [], [], []
+    for seed in (0, 1, 2):
+        rng = np.random.default_rng(seed)
+        betas = np.r_[rng.normal(0, 2.0, 4), np.zeros(6)]
+        seq = make_sequence(hand, 90, rng, betas=betas)
+        noisy = seq["keypoints"] + rng.normal(0, 0.0005, seq["keypoints"].shape)
+        out = fit_keypoints(noisy, None, hand, settings=settings)
+        fitted = np.asarray(out["betas"])[:4]
+        corr.append(np.corrcoef(betas[:4], fitted)[0, 1] if np.abs(fitted).max() > 0 else 0.0)
+        glob.append(angle_errors_deg(seq["global_orient"], out["global_orient"]).mean())
+        _, _, kp = poses_to_mesh(out, hand=hand)
+        err.append(1000 * np.linalg.norm(kp - seq["keypoints"], axis=-1).mean())  # against the clean keypoints
+    assert min(corr) > 0.9, corr
+    assert np.mean(glob) < 0.9, glob
+    assert max(err) < 2.0, err
