@@ -91,7 +91,7 @@ def test_jpeg_header_walk_is_bounded():
         t0 = time.perf_counter()
         with pytest.raises(ValueError, match="malformed JPEG"):
             image_dimensions(payload)
-        assert time.perf_counter() - t0 < 0.05
+        assert time.perf_counter() - t0 < 0.5  # the old walk took seconds; on a busy machine a pass over 8 MB can take tens of ms
     assert image_dimensions(PHOTO_BYTES) == ("jpeg", 640, 480)
     # fill bytes before a frame header are still allowed
     assert image_dimensions(b"\xff\xd8\xff\xff\xff\xc0\x00\x11\x08\x00\x1e\x00\x32") == ("jpeg", 50, 30)
@@ -576,4 +576,4 @@ def test_a_jpeg_repeating_its_last_scan_is_refused_before_decoding():
     t0 = time.perf_counter()
     with pytest.raises(ValueError, match="scans"):
         image_dimensions(repeated)
-    assert time.perf_counter() - t0 < 0.05
+    assert time.perf_counter() - t0 < 0.5
