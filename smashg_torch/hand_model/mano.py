@@ -305,7 +305,7 @@ def prescan_pickle(data: bytes) -> None:
             elif op.name == "MEMOIZE":
                 puts += 1
     except ValueError as exc:  # a malformed opcode stream
-        raise _Refused(f"not a well-formed pickle ({exc})") from None
+        raise _Refused(f"not a readable MANO model file (not a well-formed pickle: {exc})") from None
 
 
 def read_mano_pkl(path: str | os.PathLike) -> dict[str, np.ndarray]:

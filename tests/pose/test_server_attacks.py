@@ -577,3 +577,47 @@ def test_a_jpeg_repeating_its_last_scan_is_refused_before_decoding():
     with pytest.raises(ValueError, match="scans"):
         image_dimensions(repeated)
     assert time.perf_counter() - t0 < 0.5
+
+
+def _noise_jpeg():
+    noise = np.random.default_rng(0).integers(0, 256, (1000, 1000, 3), np.uint8)
+    big = cv2.imencode(".jpg", noise, [cv2.IMWRITE_JPEG_QUALITY, 95])[1].tobytes()  # ~1.5 MB, really decoded
+    assert MB < len(big) < 2 * MB
+    return big
+
+
+def _answers(s, n):
+    codes = []
+    for _ in range(n):
+        msg_type, _, _, body = read_message(s)
+        codes.append("result" if msg_type == RESULT else body["code"])
+    return codes
+
+
+def test_the_per_connection_share_alone_answers_busy():
+    """One connection pipelining five 1.5 MB frames (7.5 MB) under a global budget of 8 MB that it
+    never reaches: only its own share (a quarter, 2 MB) makes the later frames busy."""
+    with ServerThread(workers=1, threads=1, max_bytes=2 * MB, max_queued_bytes=8 * MB, max_in_flight=16) as srv:
+        assert srv.pose_server.max_queued_per_connection == 2 * MB
+        big = _noise_jpeg()
+        s = raw(srv.address)
+        s.sendall(b"".join(pack(ESTIMATE, i, big) for i in range(1, 6)))
+        codes = _answers(s, 5)
+        s.close()
+        assert "busy" in codes and "result" in codes, codes
+        assert srv.pose_server.stats["peak_queued_bytes"] <= 2 * MB
+
+
+def test_the_global_budget_alone_answers_busy():
+    """Six connections with one 1.5 MB frame each (one message is always within a connection's
+    share): only the global budget of 4 MB makes some of them busy."""
+    with ServerThread(workers=1, threads=1, max_bytes=2 * MB, max_queued_bytes=4 * MB, max_in_flight=16) as srv:
+        big = _noise_jpeg()
+        sockets = [raw(srv.address) for _ in range(6)]
+        for s in sockets:
+            s.sendall(pack(ESTIMATE, 1, big))
+        codes = [c for s in sockets for c in _answers(s, 1)]
+        for s in sockets:
+            s.close()
+        assert "busy" in codes and "result" in codes, codes
+        assert srv.pose_server.stats["peak_queued_bytes"] <= 4 * MB
