@@ -192,12 +192,15 @@ def read_npz(path: str | os.PathLike, what: str = "array", error: type[SmashgErr
 
 
 def load_json(data: bytes | str, where: str, error: type[SmashgError] = DatasetError):
-    """Parse JSON text; anything wrong with it -- bad syntax, bad UTF-8, nesting too deep for
-    the parser (a file of 200,000 ``[``) -- is one ``error`` naming ``where``."""
+    """Parse JSON text (``bytes``: UTF-8); anything wrong with it -- bad UTF-8, bad syntax,
+    nesting too deep for the parser (a file of 200,000 ``[``) -- is one ``error`` naming ``where``."""
     try:
         text = data.decode("utf-8") if isinstance(data, bytes) else data
+    except UnicodeDecodeError as exc:
+        raise error(f"{where}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+    try:
         return json.loads(text)
     except RecursionError:
         raise error(f"{where}: not valid JSON (nested too deeply)") from None
-    except (ValueError, UnicodeDecodeError) as exc:
+    except ValueError as exc:
         raise error(f"{where}: not valid JSON ({exc})") from None

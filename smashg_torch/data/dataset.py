@@ -245,10 +245,6 @@ def load_dataset(root: str | os.PathLike) -> Dataset:
         raw = manifest_path.read_bytes()
     except OSError as exc:
         raise DatasetError(f"{manifest_path}: cannot be read ({exc.strerror or exc})") from None
-    try:
-        raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise DatasetError(f"{manifest_path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
     manifest = load_json(raw, str(manifest_path))
     if not isinstance(manifest, dict):
         raise DatasetError(f"{manifest_path}: must hold a JSON object, got a JSON {type(manifest).__name__}")

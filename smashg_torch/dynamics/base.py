@@ -385,12 +385,7 @@ def load_model(folder: str | os.PathLike) -> GestureModel:
     meta_path, arr_path = folder / "model.json", folder / "model.npz"
     if not meta_path.is_file() or not arr_path.is_file():
         raise SmashgError(f"{folder}: no trained model here (expected model.json and model.npz); train one first")
-    raw = meta_path.read_bytes()
-    try:
-        raw.decode("utf-8")
-    except UnicodeDecodeError:
-        raise SmashgError(f"{meta_path}: not UTF-8 text") from None
-    meta = load_json(raw, str(meta_path), SmashgError)
+    meta = load_json(meta_path.read_bytes(), str(meta_path), SmashgError)
     if not isinstance(meta, dict) or meta.get("format") != CHECKPOINT_FORMAT:
         raise SmashgError(f"{meta_path}: not a smashg dynamics checkpoint")
     for key, kind in (("model", str), ("params", dict), ("gesture", str)):

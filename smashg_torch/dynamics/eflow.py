@@ -55,9 +55,11 @@ difference, where the window has one). Lightning runs it
 clips). The flow acts on the dimensions that move in the training clips (on their top
 principal directions, ``subspace``); every other direction -- including dimensions that never
 moved -- decays to ``x*`` at its own learned rate ``K_perp`` in the same bounds, so ``x*`` is
-the only equilibrium of the whole state. The likelihood (recognition) is a Gaussian of each
-feature's one-frame residual around the exact one-frame prediction, with the per-feature
-residual variance of the training pairs (``lik_var``, floored at :data:`LIK_VAR_FLOOR`).
+the only equilibrium of the whole state. The likelihood (recognition) is a Gaussian of the
+state ``h`` frames on (:data:`LIK_HORIZON_DEFAULT`) around the exact ``h``-frame prediction,
+with the full covariance of the training residuals shrunk towards its diagonal
+(:meth:`EFlowDynamics.fit_likelihood`); a checkpoint saved without it falls back to each
+feature's one-frame residual variance (``lik_var``, floored at :data:`LIK_VAR_FLOOR`).
 """
 from __future__ import annotations
 
@@ -294,9 +296,7 @@ class EFlowDynamics(DynamicsModel):
         if getattr(self, "_field", None) is None:
             self._field = self.field()
         with torch.no_grad():
-            X = torch.as_tensor(np.asarray(X, dtype=np.float64))
-            t = torch.full((1, 1), float(h), dtype=torch.float64)
-            return self._field.path(X, torch.exp(-t * self._field.K()), torch.exp(-t * self._field.K_perp()))[:, 0].numpy()
+            return self._field.frames_ahead(torch.as_tensor(np.asarray(X, dtype=np.float64)), h).numpy()
 
     def fit_likelihood(self, trajs: list[np.ndarray], h: int) -> "EFlowDynamics":
         """The likelihood at horizon ``h``: a Gaussian of ``z[t + h]`` around the exact
@@ -313,14 +313,15 @@ class EFlowDynamics(DynamicsModel):
             ok = np.isfinite(t).all(axis=1)
             if len(t) > h:
                 both = np.flatnonzero(ok[:-h] & ok[h:])
-                X.append(t[both]), Y.append(t[both + h])
+                X.append(t[both])
+                Y.append(t[both + h])
         R = (np.concatenate(Y) - self.ahead(np.concatenate(X), h)) if X and sum(map(len, X)) >= 2 else None
-        for key in ("lik_h", "lik_prec", "lik_logdet"):
+        for key in LIK_ARRAYS:
             self._state.pop(key, None)
         if R is not None:
             cov = shrunk_covariance(R)
             cov[np.diag_indices_from(cov)] += LIK_VAR_FLOOR
-            sign, logdet = np.linalg.slogdet(cov)
+            _, logdet = np.linalg.slogdet(cov)
             self._state.update(lik_h=np.array([h], dtype=np.int64), lik_prec=np.linalg.inv(cov),
                                lik_logdet=np.array([logdet], dtype=np.float64))
         return self
@@ -678,10 +679,14 @@ class EFlowField(VectorField):
         moving = self.path_moving(z0 if self.all_moving else z0[:, self.moving], flow_factors, perp_factors)
         return self._full(moving, rest)
 
+    def frames_ahead(self, z, h: float = 1.0):
+        """The exact flow ``h`` frames on: (B, dim) -> (B, dim)."""
+        t = torch.full((1, 1), float(h), dtype=z.dtype, device=z.device)
+        return self.path(z, torch.exp(-t * self.K()), torch.exp(-t * self.K_perp()))[:, 0]
+
     def next_frame(self, z):
         """The exact flow one frame on: (B, dim) -> (B, dim)."""
-        one = torch.ones(1, dtype=z.dtype, device=z.device)
-        return self.path(z, torch.exp(-one[:, None] * self.K()), torch.exp(-one[:, None] * self.K_perp()))[:, 0]
+        return self.frames_ahead(z, 1.0)
 
     # the solvers, exactly, in the latent coordinates ---------------------------------------
     def factors(self, rates, steps: int, delta: float, solver: str):
