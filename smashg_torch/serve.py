@@ -23,7 +23,7 @@ from .pose.wire import DEFAULT_MAX_BYTES, DEFAULT_PORT, TOKEN_ENV, resolve_token
 DESCRIPTION = __doc__.partition("(Wire format and behaviour:")[0] + _server.__doc__.partition("\n\n")[2]
 #: the server keywords that come straight from the options of the same name
 SETTINGS = ("model", "max_bytes", "max_pixels", "workers", "threads", "device", "read_timeout", "idle_timeout", "max_in_flight",
-            "max_clients", "max_per_ip", "hello_timeout", "write_timeout", "evict_after", "max_queued_bytes")
+            "max_clients", "max_per_ip", "hello_timeout", "write_timeout", "evict_after", "max_queued_bytes", "decode_timeout")
 
 
 def parse_args(argv=None):
@@ -52,6 +52,8 @@ def parse_args(argv=None):
                    help="when full, a newcomer replaces a connection unauthenticated or idle this long (default: 1)")
     p.add_argument("--max-queued-bytes", type=int, default=64 * 1024 * 1024,
                    help="payload bytes buffered for all connections together; more get busy (default: %(default)s)")
+    p.add_argument("--decode-timeout", type=float, default=5.0,
+                   help="seconds a costly frame (a large progressive JPEG) may take to decode before it is stopped (default: 5)")
     p.add_argument("--quiet", action="store_true", help="log warnings only")
     return p.parse_args(argv)
 

@@ -31,7 +31,11 @@ Behaviour:
   message always), an ESTIMATE beyond it is read, dropped and answered ``busy`` (the connection
   stays); an image's size is read from its header (a bounded walk: at most 1024 JPEG segments)
   and refused (``bad_image``) below 8 pixels a side or above ``--max-pixels`` before it is
-  decoded;
+  decoded; a JPEG with more than 64 scans is refused the same way;
+- decoding: a frame is decoded in a worker when it costs at most 2**24 pixel-passes (width x
+  height, times its scans for a progressive JPEG: every 4096x4096 baseline frame); a costlier
+  one is decoded in a child process, one at a time, off the workers, and the child is killed
+  after ``--decode-timeout`` seconds (``bad_image``) or as soon as its client has gone;
 - deadlines: a new connection must complete its first request (with a token: its AUTH) within
   ``--hello-timeout`` seconds of connecting; a whole message, header and payload, must arrive
   within ``--read-timeout`` seconds of its first byte; a client that leaves its answers unread
@@ -39,8 +43,8 @@ Behaviour:
   is closed;
 - a bad client (garbage, a wrong magic or version, an oversize length, a wrong token) gets an
   ERROR and is disconnected; one that sends half a message or disconnects mid-message is
-  dropped; the queued work of a connection that goes away is cancelled (work already running
-  on a worker finishes); an undecodable image gets an ERROR for that request only; every other
+  dropped; the queued work of a connection that goes away is cancelled (a decode in the child
+  process is stopped; a frame already on a worker finishes); an undecodable image gets an ERROR for that request only; every other
   connection is served as before;
 - one client is an address group (:func:`address_group`): all of 127.0.0.0/8 is one, an IPv6
   address counts as its /64; only real requests (AUTH, HEALTH, ESTIMATE) count as activity, an
@@ -71,6 +75,7 @@ import numpy as np
 
 from ..errors import ConfigError
 from .crop import rect_from_landmarks
+from .decoder import IN_THREAD_WORK, DecodeCancelled, DecodeTimeout, IsolatedDecoder, decode_work
 from .result import HandRect, HandResult
 from .wire import (AUTH, DEFAULT_MAX_BYTES, DEFAULT_PORT, ERROR, ESTIMATE, FLAG_CLOSE, FLAG_RESET, FLAG_TRACK, HEADER_SIZE,
                    HEALTH, HEALTH_REPLY, MAGIC, OK, RESULT, VERSION, pack, unpack_header)
@@ -309,7 +314,8 @@ class PoseServer:
                  max_bytes: int = DEFAULT_MAX_BYTES, max_pixels: int = DEFAULT_MAX_PIXELS, workers: int = 2,
                  threads: int | None = None, device: str = "cpu", read_timeout: float = 10.0, idle_timeout: float = 300.0,
                  max_in_flight: int = 16, max_clients: int = 64, max_per_ip: int = 32, hello_timeout: float = 5.0,
-                 write_timeout: float = 10.0, evict_after: float = 1.0, max_queued_bytes: int = 64 * 1024 * 1024):
+                 write_timeout: float = 10.0, evict_after: float = 1.0, max_queued_bytes: int = 64 * 1024 * 1024,
+                 decode_timeout: float = 5.0):
         for name, value in (("max-bytes", max_bytes), ("max-pixels", max_pixels), ("workers", workers),
                             ("max-in-flight", max_in_flight), ("max-clients", max_clients), ("max-per-ip", max_per_ip),
                             ("max-queued-bytes", max_queued_bytes)):
@@ -320,7 +326,7 @@ class PoseServer:
         if max_queued_bytes < max_bytes:
             raise ConfigError(f"--max-queued-bytes ({max_queued_bytes}) must be at least --max-bytes ({max_bytes})")
         for name, value in (("read-timeout", read_timeout), ("idle-timeout", idle_timeout), ("hello-timeout", hello_timeout),
-                            ("write-timeout", write_timeout), ("evict-after", evict_after)):
+                            ("write-timeout", write_timeout), ("evict-after", evict_after), ("decode-timeout", decode_timeout)):
             if not value > 0:
                 raise ConfigError(f"--{name} must be positive, got {value!r}")
         if model not in ("full", "lite"):
@@ -340,6 +346,11 @@ class PoseServer:
         self.max_in_flight, self.max_clients = max_in_flight, max_clients
         self.max_per_ip, self.hello_timeout, self.write_timeout = max_per_ip, hello_timeout, write_timeout
         self.evict_after, self.max_queued_bytes = evict_after, max_queued_bytes
+        self.decode_timeout = decode_timeout
+        #: frames that cost more than IN_THREAD_WORK to decode go to one child process, one at a
+        #: time, killed at decode_timeout or when their client leaves (see .decoder)
+        self._isolated = IsolatedDecoder()
+        self._isolated_pool = None
         #: one connection may hold at most this many queued payload bytes (a quarter of the budget; one
         #: message of up to max_bytes is always allowed while the budget has room)
         self.max_queued_per_connection = max(max_bytes, max_queued_bytes // 4)
@@ -370,6 +381,7 @@ class PoseServer:
         if self._estimators.qsize() < self.workers:
             await loop.run_in_executor(None, self.load_models)
         self._pool = ThreadPoolExecutor(max_workers=self.workers, thread_name_prefix="pose-worker")
+        self._isolated_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="pose-decoder")
         try:
             self._server = await asyncio.start_server(self._handle, self.host, self.port)
         except OSError as exc:
@@ -396,6 +408,9 @@ class PoseServer:
                 pass
         if self._pool is not None:
             self._pool.shutdown(wait=False, cancel_futures=True)
+        if self._isolated_pool is not None:
+            self._isolated_pool.shutdown(wait=False, cancel_futures=True)
+        self._isolated.close()
 
     def health(self) -> dict:
         return {
@@ -404,6 +419,7 @@ class PoseServer:
             "errors": self.stats["errors"], "connections": self.stats["connections"], "peak_in_flight": self.stats["peak_in_flight"],
             "uptime_s": round(time.monotonic() - self._started, 3), "max_bytes": self.max_bytes, "auth": self.token is not None,
             "queued_bytes": self._queued_bytes, "evicted": self.stats["evicted"], "refused": self.stats["refused"],
+            "decodes_stopped": self._isolated.killed,
         }
 
     def _wrong_token_delay(self, group: str) -> float:
@@ -628,6 +644,10 @@ class PoseServer:
         self._in_flight += 1
         self.stats["peak_in_flight"] = max(self.stats["peak_in_flight"], self._in_flight)
         try:
+            frame = payload
+            if self.decode_work(payload) > IN_THREAD_WORK:  # off the workers, with a deadline
+                frame = await loop.run_in_executor(self._isolated_pool, self.decode_isolated, payload, conn)
+            del payload
             if flags & (FLAG_TRACK | FLAG_RESET):
                 async with conn.track_lock:  # FIFO: TRACK frames run in the order they arrived
                     if conn.gone:
@@ -635,16 +655,20 @@ class PoseServer:
                     if flags & FLAG_RESET:
                         conn.track.rect = None
                     state = conn.track if flags & FLAG_TRACK else None
-                    body = await loop.run_in_executor(self._pool, self._work, payload, state)
+                    body = await loop.run_in_executor(self._pool, self._work, frame, state, conn)
             else:
-                body = await loop.run_in_executor(self._pool, self._work, payload, None)
-            del payload
+                body = await loop.run_in_executor(self._pool, self._work, frame, None, conn)
+            del frame
+            if body is None:
+                return  # the client went away before its frame was worked on
             self.stats["served"] += 1
             await conn.send(RESULT, request_id, body)
         except BadImage as exc:
             self.stats["errors"] += 1
             log.info("%s: request %d: %s", conn.peer, request_id, exc)
             await conn.error(request_id, "bad_image", str(exc))
+        except DecodeCancelled:
+            pass  # the client is gone
         except asyncio.CancelledError:
             raise
         except (ConnectionError, OSError):
@@ -661,7 +685,8 @@ class PoseServer:
             conn.slots.release()
 
     # --- in the worker threads ------------------------------------------------------------------------
-    def decode(self, payload: bytes) -> np.ndarray:
+    def check_size(self, payload: bytes) -> tuple[str, int, int]:
+        """(format, width, height) from the header; BadImage outside the limits."""
         try:
             fmt, width, height = image_dimensions(payload)
         except ValueError as exc:
@@ -669,19 +694,51 @@ class PoseServer:
         if width < MIN_SIDE or height < MIN_SIDE or width * height > self.max_pixels:
             raise BadImage(f"{fmt} image of {width}x{height} pixels is outside the limits (sides of at least {MIN_SIDE}, "
                            f"at most {self.max_pixels} pixels)")
-        image = cv2.imdecode(np.frombuffer(payload, np.uint8), cv2.IMREAD_COLOR)
+        return fmt, width, height
+
+    def decode_work(self, payload: bytes) -> int:
+        """Pixels x scans to decode (:func:`.decoder.decode_work`); 0 for a frame refused by its header
+        (the worker answers it)."""
+        try:
+            fmt, width, height = self.check_size(payload)
+        except BadImage:
+            return 0
+        return decode_work(fmt, width, height, payload.count(b"\xff\xda") if fmt == "jpeg" else 1)
+
+    def _checked(self, image: np.ndarray | None, fmt: str, width: int, height: int) -> np.ndarray:
         if image is None:
             raise BadImage(f"cannot decode the {fmt} image")
         if image.shape[1] != width or image.shape[0] != height:
             raise BadImage(f"the {fmt} image decodes to {image.shape[1]}x{image.shape[0]}, not the {width}x{height} of its header")
         return image
 
-    def _work(self, payload: bytes, state: TrackState | None) -> bytes:
+    def decode(self, payload: bytes) -> np.ndarray:
+        fmt, width, height = self.check_size(payload)
+        return self._checked(cv2.imdecode(np.frombuffer(payload, np.uint8), cv2.IMREAD_COLOR), fmt, width, height)
+
+    def decode_isolated(self, payload: bytes, conn: "_Connection | None" = None) -> np.ndarray:
+        """:meth:`decode` in the child process: BadImage past ``decode_timeout`` seconds,
+        DecodeCancelled as soon as ``conn`` is gone."""
+        fmt, width, height = self.check_size(payload)
+        try:
+            image = self._isolated.decode(payload, self.decode_timeout, cancelled=lambda: conn is not None and conn.gone)
+        except DecodeTimeout:
+            raise BadImage(f"the {fmt} image of {width}x{height} pixels took more than {self.decode_timeout:g} s to decode "
+                           f"(--decode-timeout); stopped") from None
+        return self._checked(image, fmt, width, height)
+
+    def _work(self, frame: bytes | np.ndarray, state: TrackState | None, conn: "_Connection | None" = None) -> bytes | None:
+        """The RESULT body for one frame (its bytes, or the image decoded already), or None when
+        ``conn`` has gone by the time a worker takes it up."""
         from .estimator import ImageInputError
 
         t0 = time.perf_counter()
-        image = self.decode(payload)
-        del payload
+        if conn is not None and conn.gone:
+            return None
+        image = frame if isinstance(frame, np.ndarray) else self.decode(frame)
+        del frame
+        if conn is not None and conn.gone:
+            return None
         estimator = self._estimators.get()
         try:
             hand = None

@@ -621,3 +621,61 @@ def test_the_global_budget_alone_answers_busy():
             s.close()
         assert "busy" in codes and "result" in codes, codes
         assert srv.pose_server.stats["peak_queued_bytes"] <= 4 * MB
+
+
+def slow_progressive_jpeg() -> bytes:
+    """A 1.9 MB progressive JPEG of 4096x4096 pixels within every header limit (63 scans: its
+    last repeated) that libjpeg takes seconds to decode (2 s here; one pass per scan)."""
+    img = np.full((4096, 4096, 3), 128, np.uint8)
+    img[::64] = 30
+    progressive = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_PROGRESSIVE, 1])[1].tobytes()
+    last = progressive.rindex(b"\xff\xda")
+    data = progressive[:last] + progressive[last:-2] * 54 + b"\xff\xd9"
+    assert image_dimensions(data) == ("jpeg", 4096, 4096) and data.count(b"\xff\xda") == 63
+    return data
+
+
+def test_a_slow_decode_is_stopped_at_its_deadline_and_blocks_no_worker():
+    """Two slow JPEGs (one per worker, as in the attack that made a good photo wait 21 s): each
+    is answered bad_image at --decode-timeout, and a good photo sent meanwhile is served at once."""
+    slow = slow_progressive_jpeg()
+    with ServerThread(workers=2, threads=1, decode_timeout=0.3, max_bytes=4 * MB) as srv:
+        good_answer(srv)
+        srv.pose_server._isolated.decode(PHOTO_BYTES, 30)  # start the child process (the first decode starts it)
+        attackers = [raw(srv.address, timeout=30) for _ in range(2)]
+        t0 = time.monotonic()
+        for i, s in enumerate(attackers):
+            s.sendall(pack(ESTIMATE, i + 1, slow))
+        time.sleep(0.1)
+        good_t0 = time.monotonic()
+        good_answer(srv)
+        good_s = time.monotonic() - good_t0
+        codes = []
+        for s in attackers:
+            msg_type, _, _, body = read_message(s)
+            codes.append((msg_type, body.get("code"), body.get("error", "")))
+            s.close()
+        both_s = time.monotonic() - t0
+        assert all(t == ERROR and code == "bad_image" and "decode-timeout" in text for t, code, text in codes), codes
+        assert srv.pose_server.health()["decodes_stopped"] == 2
+    assert good_s < 1.5, f"a good photo waited {good_s:.2f} s behind two slow decodes"
+    assert both_s < 1.8, f"two slow decodes took {both_s:.2f} s to be stopped at 0.3 s each"
+
+
+def test_the_decode_of_a_client_that_has_gone_is_stopped():
+    """With a generous deadline, a slow decode would run to its end (2 s); its client leaving
+    stops it at once."""
+    slow = slow_progressive_jpeg()
+    with ServerThread(workers=1, threads=1, decode_timeout=60, max_bytes=4 * MB) as srv:
+        server = srv.pose_server
+        server._isolated.decode(PHOTO_BYTES, 30)
+        s = raw(srv.address)
+        s.sendall(pack(ESTIMATE, 1, slow))
+        time.sleep(0.3)
+        s.close()
+        deadline = time.monotonic() + 1.0
+        while server.health()["decodes_stopped"] == 0 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert server.health()["decodes_stopped"] == 1
+        assert server.stats["served"] == 0
+        good_answer(srv)  # and the next frame is decoded by a fresh child
