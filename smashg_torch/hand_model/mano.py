@@ -191,24 +191,25 @@ class _NdarrayToken:
         raise _Refused("refusing to call numpy.ndarray directly (a pickled array is built by _reconstruct)")
 
 
-_NDARRAY = _NdarrayToken()
-
-
-def _reconstruct(cls, shape=None, typecode=None, *rest):
-    if cls is not _NDARRAY or shape != (0,) or typecode not in (b"b", "b") or rest:
+def _reconstruct(cls, shape=None, typecode=None, *rest, ndarray=None, array_stub=None):
+    if cls is not ndarray or shape != (0,) or typecode not in (b"b", "b") or rest:
         raise _Refused(f"refusing numpy _reconstruct({getattr(cls, '__name__', type(cls).__name__)}, {shape!r}, {typecode!r}): "
                        "not how a pickled numpy array starts")
-    return _ArrayStub()
+    return array_stub()
 
 
-def _copyreg_reconstructor(cls, base=None, state=None):
-    if cls not in (_ChumpyStub, _SparseStub) or base is not object or state is not None:
+def _object_class(cls, allowed) -> bool:
+    return isinstance(cls, type) and cls in allowed
+
+
+def _copyreg_reconstructor(cls, base=None, state=None, *, allowed=()):
+    if not _object_class(cls, allowed) or base is not object or state is not None:
         raise _Refused("refusing copy_reg._reconstructor with something else than a chumpy Ch / csc_matrix and object")
     return cls.__new__(cls)
 
 
-def _copyreg_newobj(cls, *args):
-    if cls not in (_ChumpyStub, _SparseStub) or args:
+def _copyreg_newobj(cls, *args, allowed=()):
+    if not _object_class(cls, allowed) or args:
         raise _Refused("refusing copy_reg.__newobj__ with something else than a chumpy Ch / csc_matrix")
     return cls.__new__(cls)
 
@@ -232,30 +233,60 @@ def _resolve(value):
     return value
 
 
-#: (module, name) -> what it unpickles to: the exact globals a MANO file needs, nothing by prefix
-_ALLOWED_GLOBALS = {
-    **{(m, "_reconstruct"): _reconstruct for m in ("numpy.core.multiarray", "numpy._core.multiarray")},
-    **{(m, "scalar"): _ScalarStub for m in ("numpy.core.multiarray", "numpy._core.multiarray")},
-    ("numpy", "ndarray"): _NDARRAY,
-    ("numpy", "dtype"): _DtypeStub,
-    **{(m, "csc_matrix"): _SparseStub for m in ("scipy.sparse.csc", "scipy.sparse._csc", "scipy.sparse")},
-    **{(m, "Ch"): _ChumpyStub for m in ("chumpy.ch", "chumpy")},
-    **{(m, "_reconstructor"): _copyreg_reconstructor for m in ("copy_reg", "copyreg")},
-    **{(m, "__newobj__"): _copyreg_newobj for m in ("copy_reg", "copyreg")},
-    ("_codecs", "encode"): _codecs_encode,
-    **{(m, "object"): object for m in ("builtins", "__builtin__")},  # only as _reconstructor's base
-    **{(m, "set"): set for m in ("builtins", "__builtin__")},  # chumpy's Ch state holds a set
-}
+def _stand_ins() -> dict:
+    """(module, name) -> what it unpickles to: the exact globals a MANO file needs, nothing by
+    prefix. Made anew for every file read: a pickle can BUILD on (set attributes of) any global it
+    names, so each load gets its own classes (subclasses of the stand-ins above) and functions,
+    and nothing it does outlives it; ``object`` and ``set`` are immutable builtins."""
+    fresh = {base: type(base.__name__, (base,), {"_state": {}, "_args": ()} if base is _ChumpyStub else {})
+             for base in (_ChumpyStub, _SparseStub, _DtypeStub, _ScalarStub, _ArrayStub)}
+    ndarray = _NdarrayToken()
+    objects = (fresh[_ChumpyStub], fresh[_SparseStub])
+
+    def reconstruct(*args):
+        return _reconstruct(*args, ndarray=ndarray, array_stub=fresh[_ArrayStub])
+
+    def reconstructor(*args):
+        return _copyreg_reconstructor(*args, allowed=objects)
+
+    def newobj(*args):
+        return _copyreg_newobj(*args, allowed=objects)
+
+    def encode(*args):
+        return _codecs_encode(*args)
+
+    return {
+        **{(m, "_reconstruct"): reconstruct for m in ("numpy.core.multiarray", "numpy._core.multiarray")},
+        **{(m, "scalar"): fresh[_ScalarStub] for m in ("numpy.core.multiarray", "numpy._core.multiarray")},
+        ("numpy", "ndarray"): ndarray,
+        ("numpy", "dtype"): fresh[_DtypeStub],
+        **{(m, "csc_matrix"): fresh[_SparseStub] for m in ("scipy.sparse.csc", "scipy.sparse._csc", "scipy.sparse")},
+        **{(m, "Ch"): fresh[_ChumpyStub] for m in ("chumpy.ch", "chumpy")},
+        **{(m, "_reconstructor"): reconstructor for m in ("copy_reg", "copyreg")},
+        **{(m, "__newobj__"): newobj for m in ("copy_reg", "copyreg")},
+        ("_codecs", "encode"): encode,
+        **{(m, "object"): object for m in ("builtins", "__builtin__")},  # only as _reconstructor's base
+        **{(m, "set"): set for m in ("builtins", "__builtin__")},  # chumpy's Ch state holds a set
+    }
+
+
+#: the globals a MANO file may name (each load gets fresh stand-ins for them: :func:`_stand_ins`)
+ALLOWED_GLOBALS = frozenset(_stand_ins())
 #: what a MANO model file may contain, for the error message
 _MAY_CONTAIN = "a MANO .pkl may hold only numeric numpy arrays, scipy.sparse.csc_matrix and chumpy Ch"
 
 
 class _ManoUnpickler(pickle.Unpickler):
-    """Builds only inert stand-ins (:data:`_ALLOWED_GLOBALS`); numpy / scipy values are made after loading."""
+    """Builds only inert stand-ins, fresh for each load (:func:`_stand_ins`); numpy / scipy
+    values are made after loading."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._globals = _stand_ins()
 
     def find_class(self, module: str, name: str):
         try:
-            return _ALLOWED_GLOBALS[(module, name)]
+            return self._globals[(module, name)]
         except (KeyError, TypeError):
             raise _Refused(f"refusing to load {module}.{name} (not part of a MANO model file; {_MAY_CONTAIN})") from None
 
@@ -279,9 +310,17 @@ def _dense(value, key: str, path: Path) -> np.ndarray:
     raise HandModelError(f"{path}: '{key}' is not an array ({type(value).__name__})")
 
 
-#: a MANO .pkl is about 4 MB with a few thousand opcodes; these bounds are far above that
+#: a MANO .pkl is about 4 MB with a few thousand opcodes and a few dozen dict items; these bounds
+#: are far above that
 MANO_MAX_BYTES = 64 * 2**20
 MANO_MAX_OPCODES = 1_000_000
+#: keys all dicts and sets of a pickle may get together: inserting n keys whose hashes collide
+#: (integers k * (2**61 - 1) all hash to 0) costs n**2 probes -- 40,000 keys took 38 s, 4096 take
+#: a fraction of a second however they are spread over containers
+MANO_MAX_HASHED_ITEMS = 4096
+
+#: opcodes that fill a dict or set from the items above the last MARK (k/v pairs for a dict)
+_HASHED_FROM_MARK = {"SETITEMS": 2, "DICT": 2, "ADDITEMS": 1, "FROZENSET": 1}
 
 
 def prescan_pickle(data: bytes) -> None:
@@ -289,21 +328,44 @@ def prescan_pickle(data: bytes) -> None:
     :class:`_Refused` for what a MANO file never holds but an unpickler would pay for before
     any ``find_class``: a memo index beyond the objects memoised so far (picklers number them
     0, 1, 2, ...; a 9-byte pickle with index 2**31 made CPython allocate and zero gigabytes),
-    or more than :data:`MANO_MAX_OPCODES` opcodes."""
+    more than :data:`MANO_MAX_OPCODES` opcodes, or more than :data:`MANO_MAX_HASHED_ITEMS` keys
+    put into dicts and sets (counted from SETITEM, and from the stack's depth above the MARK of
+    SETITEMS, DICT, ADDITEMS and FROZENSET)."""
     import pickletools
 
     puts = 0
+    hashed = 0
+    above_mark = [0]  # items pushed above each open MARK (the first entry: the stack's bottom)
     try:
         for n, (op, arg, _) in enumerate(pickletools.genops(data)):
             if n >= MANO_MAX_OPCODES:
                 raise _Refused(f"more than {MANO_MAX_OPCODES} pickle opcodes (a MANO file has a few thousand)")
-            if op.name in ("PUT", "BINPUT", "LONG_BINPUT", "GET", "BINGET", "LONG_BINGET"):
+            name = op.name
+            if name in ("PUT", "BINPUT", "LONG_BINPUT", "GET", "BINGET", "LONG_BINGET"):
                 index = int(arg)
                 if index > puts:  # a PUT numbers the next object; a GET reads one already put
                     raise _Refused(f"pickle memo index {index} beyond the {puts} objects memoised so far")
-                puts += op.name.endswith("PUT") and index == puts
-            elif op.name == "MEMOIZE":
+                puts += name.endswith("PUT") and index == puts
+            elif name == "MEMOIZE":
                 puts += 1
+            before, after = op.stack_before, op.stack_after
+            if pickletools.markobject in before:  # pops everything above the last MARK, then what lies below it
+                if len(above_mark) < 2:
+                    raise ValueError(f"{name} without a MARK")
+                items = above_mark.pop()
+                per = _HASHED_FROM_MARK.get(name)
+                if per:
+                    hashed += items // per
+                popped = before.index(pickletools.markobject)
+            else:
+                popped = len(before)
+                hashed += name == "SETITEM"
+            if hashed > MANO_MAX_HASHED_ITEMS:
+                raise _Refused(f"more than {MANO_MAX_HASHED_ITEMS} dict and set keys (a MANO file has a few dozen)")
+            if pickletools.markobject in after:  # MARK
+                above_mark.append(0)
+                continue
+            above_mark[-1] += len(after) - popped
     except ValueError as exc:  # a malformed opcode stream
         raise _Refused(f"not a readable MANO model file (not a well-formed pickle: {exc})") from None
 

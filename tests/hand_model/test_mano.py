@@ -171,3 +171,41 @@ def test_a_pickle_whose_memo_index_would_allocate_gigabytes_is_refused_before_un
     prescan_pickle(pickle.dumps({"a": shared, "b": shared, "c": (shared, shared)}, protocol=2))
     prescan_pickle(pickle.dumps({"a": shared, "b": shared}, protocol=0))
     prescan_pickle(pickle.dumps({"a": shared, "b": shared}, protocol=4))
+
+
+def test_a_pickle_cannot_change_the_stand_ins_of_later_loads(tmp_path):
+    """BUILD on a global the allow-list hands out sets attributes on it: here numpy's scalar gets
+    value = None, which would break every later load of a file with a numpy scalar in the
+    process. Each load has its own stand-ins, so nothing outlives the load."""
+    from smashg_torch.hand_model import mano
+
+    evil = tmp_path / "evil" / "MANO_LEFT.pkl"
+    evil.parent.mkdir()
+    # scalar, (None, {"value": None}), BUILD -> setattr(scalar, "value", None); then x = 1 on _reconstruct
+    evil.write_bytes(_raw(b"cnumpy.core.multiarray\nscalar\nN}X\x05\x00\x00\x00valueNs\x86b0"
+                          b"cnumpy.core.multiarray\n_reconstruct\n}X\x01\x00\x00\x00xK\x01sb"))
+    with pytest.raises(HandModelError, match="expected a dict"):
+        read_mano_pkl(evil)
+    assert callable(mano._ScalarStub.value) and not hasattr(mano._reconstruct, "x")
+    path, _, shapedirs = write_fake_mano(tmp_path / "good" / "MANO_LEFT.pkl")
+    assert np.array_equal(read_mano_pkl(path)["shapedirs"], shapedirs)
+
+
+def test_a_dict_of_colliding_keys_is_refused_before_it_is_built(tmp_path):
+    """Integers k * (2**61 - 1) all hash to 0: a dict of n of them costs n**2 probes to build
+    (40,000: 38 s). The prescan counts the keys and refuses before unpickling."""
+    import time
+
+    n = 6000
+    keys = b"".join(b"\x8a\x10" + (k * (2**61 - 1)).to_bytes(16, "little") + b"K\x00" for k in range(1, n + 1))
+    bomb = tmp_path / "MANO_LEFT.pkl"
+    bomb.write_bytes(_raw(b"}(" + keys + b"u"))
+    t0 = time.perf_counter()
+    with pytest.raises(HandModelError, match="dict and set keys"):
+        read_mano_pkl(bomb)
+    assert time.perf_counter() - t0 < 0.5
+    # the same keys put one SETITEM at a time are counted too
+    one_by_one = b"".join(b"\x8a\x10" + (k * (2**61 - 1)).to_bytes(16, "little") + b"K\x00s" for k in range(1, n + 1))
+    bomb.write_bytes(_raw(b"}" + one_by_one))
+    with pytest.raises(HandModelError, match="dict and set keys"):
+        read_mano_pkl(bomb)
