@@ -10,6 +10,12 @@ playback speed, and beside each the clip's path in the PCA plane of its gesture 
 field of a model found in the same folders. The mesh is fitted by the batched IK once per clip
 and cached beside it (``.<clip>.viewer.npz``). Bound to 127.0.0.1 unless --host says
 otherwise; only GET; nothing outside the given folders is read.
+
+Limits: clips of more than 3,600 frames are not listed (a warning names each); at most two
+clips are fitted at a time while fitted ones are answered; at most 256 MB of meshes are kept in
+memory; every .npz read (clips, caches) is at most 256 MB decompressed and 512 arrays; at most
+32 connections, each sending its request within 10 s; a Host header other than this machine's
+names is refused (421).
 """
 from __future__ import annotations
 

@@ -36,6 +36,10 @@ from ..fileio import atomic_write, load_json, read_npz, staged_folder
 from ..layout import NUM_KEYPOINTS
 from ..paths import check_name, resolve_inside
 
+#: the most frames a clip may hold (the longest rollout the synthesis limits allow: 100,000 steps);
+#: checked when a clip is saved and when it is read (its arrays, 50 MB of keypoints at most, are
+#: bounded before they are decompressed by fileio.NPZ_MAX_BYTES)
+MAX_CLIP_FRAMES = 100_001
 FORMAT_NAME = "smashg-dataset"
 FORMAT_VERSION = 1
 HANDEDNESS = ("left", "right", "unknown")
@@ -84,6 +88,8 @@ class Clip:
             raise DatasetError(f"{where}: states must have shape (T, D), got {data.shape}")
         if not np.issubdtype(data.dtype, np.floating):
             raise DatasetError(f"{where}: {self.kind} data must be floating point, got {data.dtype}")
+        if data.shape[0] > MAX_CLIP_FRAMES:
+            raise DatasetError(f"{where}: {data.shape[0]} frames, more than a clip may hold ({MAX_CLIP_FRAMES}); split it")
         mask = np.asarray(self.mask)
         if mask.shape != (data.shape[0],) or mask.dtype != bool:
             raise DatasetError(f"{where}: mask must be bool of shape ({data.shape[0]},), got {mask.dtype} {mask.shape}")

@@ -38,6 +38,12 @@ Gaps: leading and trailing frames without a hand are trimmed; inner gaps of at m
 (``interpolated`` marks them, the provenance lists them); a longer gap splits the clip into
 ``<name>_part1``, ``<name>_part2``, ... (``--long-gaps split``, default), stays masked
 (``mask``) or rejects the clip (``reject``). Pieces shorter than ``--min-frames`` are dropped.
+A piece longer than a clip may hold (100,001 frames, ``MAX_CLIP_FRAMES``) is cut into parts of
+that length.
+
+Limits: an image of at most 4096x4096 pixels (read from its header, before it is decoded); a
+clip of at most 100,001 frames (longer pieces are cut into parts, as above); the dataset is
+read back with every ``.npz`` at most 256 MB decompressed and 512 arrays.
 
 ``--filter one-euro`` smooths the landmarks over time against jitter
 (:mod:`smashg_torch.pose.filters`; ``--min-cutoff``, ``--beta``), restarting at every gap.
@@ -68,7 +74,7 @@ import numpy as np
 
 from .. import __version__
 from ..cli import check_writable
-from ..data.dataset import Clip, Dataset, save_dataset
+from ..data.dataset import MAX_CLIP_FRAMES, Clip, Dataset, save_dataset
 from ..errors import ConfigError, SmashgError
 from ..fileio import staged_folder
 from ..layout import NUM_KEYPOINTS
@@ -362,6 +368,9 @@ def build_clips(source: Source, results: list[HandResult | None], frame_index: l
                   f"(fewer than --min-frames {min_frames})", file=sys.stderr)
     if not kept:
         raise ExtractError(f"{source.path}: no piece of at least {min_frames} frames with a hand")
+    # a piece longer than a clip may hold is cut into clips of MAX_CLIP_FRAMES
+    kept = [(s, min(s + MAX_CLIP_FRAMES, b)) for a, b in kept for s in range(a, b, MAX_CLIP_FRAMES)
+            if valid[s:min(s + MAX_CLIP_FRAMES, b)].any()]
     for part, (a, b) in enumerate(kept, start=1):
         name = source.name if len(kept) == 1 else f"{source.name}_part{part}"
         prov = dict(base)

@@ -22,6 +22,8 @@ from ..errors import SmashgError
 from ..paths import resolve_inside
 
 MAX_DEPTH = 6
+#: the longest clip the viewer lists (two minutes at 30 fps); its mesh is about 10 kB a frame
+MAX_FRAMES = 3600
 #: models preferred for the PCA plane's field, in order (any other found is used after these)
 MODEL_ORDER = (DEFAULT_MODEL,) + tuple(m for m in BUILTIN_MODELS if m != DEFAULT_MODEL)
 
@@ -135,5 +137,9 @@ def _add_dataset(cat: Catalog, root: Path, folder: Path, seen: set[Path]) -> Non
         return
     for clip in dataset.clips:
         if clip.kind != "hand":
+            continue
+        if len(clip) > MAX_FRAMES:
+            cat.warnings.append(f"skipped {folder}/{clip.name}: {len(clip)} frames, more than the {MAX_FRAMES} the viewer "
+                                "shows (its mesh is fitted and sent whole); split the clip")
             continue
         cat.entries.append(Entry(len(cat.entries), root, folder, clip, "synthesised" if _is_synthesised(clip) else "real"))

@@ -19,6 +19,7 @@ from __future__ import annotations
 import os
 import struct
 import threading
+from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -33,6 +34,10 @@ MESH_HEADER = struct.Struct("<4sIIIIf")
 FACES_HEADER = struct.Struct("<4sIII")
 CACHE_VERSION = 1
 PLANE_GRID = 15
+#: clips fitted at the same time (each IK is batched over all its frames already)
+MAX_FITS = 2
+#: encoded meshes kept in memory (about 10 kB a frame: some 25,000 frames)
+MESH_MEMORY_BYTES = 256 * 2**20
 
 
 def frame_bytes(vertices: int, keypoints: int = 21) -> int:
@@ -70,20 +75,30 @@ def encode_faces(faces: np.ndarray, vertices: int) -> bytes:
 
 
 class Meshes:
-    """Fitted meshes of catalog entries: memory, then the cache file, then the IK."""
+    """Fitted meshes of catalog entries: memory, then the cache file, then the IK.
 
-    def __init__(self, hand: str = "builtin", mano_dir=None, write_cache: bool = True, log=print):
+    A clip is fitted once even when asked for twice at once (a lock per clip), at most
+    :data:`MAX_FITS` clips at a time; a clip in memory or in its cache file is answered while
+    others are being fitted. The memory holds at most ``memory_bytes`` of encoded meshes (the
+    least recently asked for are dropped first; one larger mesh is sent and not kept)."""
+
+    def __init__(self, hand: str = "builtin", mano_dir=None, write_cache: bool = True, log=print,
+                 memory_bytes: int = MESH_MEMORY_BYTES):
         self.hand, self.mano_dir, self.write_cache, self.log = hand, mano_dir, write_cache, log
-        self._memory: dict[int, bytes] = {}
-        self._lock = threading.Lock()
+        self.memory_bytes = int(memory_bytes)
+        self._memory: OrderedDict[int, bytes] = OrderedDict()
+        self._lock = threading.Lock()  # guards _memory, _clip_locks and the model
+        self._clip_locks: dict[int, threading.Lock] = {}
+        self._fits = threading.Semaphore(MAX_FITS)
         self._model = None
 
     def model(self):
-        if self._model is None:
-            from ..hand_model import load_hand_model
+        with self._lock:
+            if self._model is None:
+                from ..hand_model import load_hand_model
 
-            self._model = load_hand_model(self.hand, mano_dir=self.mano_dir)
-        return self._model
+                self._model = load_hand_model(self.hand, mano_dir=self.mano_dir)
+            return self._model
 
     def faces(self) -> bytes:
         model = self.model()
@@ -98,15 +113,44 @@ class Meshes:
         st = os.stat(entry.path)
         return np.array([st.st_size, st.st_mtime_ns, CACHE_VERSION], dtype=np.int64)
 
+    def _remembered(self, index: int) -> bytes | None:
+        with self._lock:
+            body = self._memory.get(index)
+            if body is not None:
+                self._memory.move_to_end(index)
+            return body
+
+    def _remember(self, index: int, body: bytes) -> None:
+        with self._lock:
+            if len(body) > self.memory_bytes:
+                return
+            self._memory[index] = body
+            total = sum(len(b) for b in self._memory.values())
+            while total > self.memory_bytes:
+                _, dropped = self._memory.popitem(last=False)
+                total -= len(dropped)
+
+    def memory_used(self) -> int:
+        with self._lock:
+            return sum(len(b) for b in self._memory.values())
+
     def mesh(self, entry: Entry) -> bytes:
-        with self._lock:  # one fit at a time: the IK is batched already, and two requests for one clip fit it once
-            if entry.index not in self._memory:
+        body = self._remembered(entry.index)
+        if body is not None:
+            return body
+        with self._lock:
+            clip_lock = self._clip_locks.setdefault(entry.index, threading.Lock())
+        with clip_lock:  # two requests for one clip fit it once
+            body = self._remembered(entry.index)
+            if body is None:
                 vertices = self._cached(entry)
                 if vertices is None:
-                    vertices = self._fit(entry)
+                    with self._fits:
+                        vertices = self._fit(entry)
                 kps = np.where(entry.clip.mask[:, None, None], entry.clip.keypoints, np.nan)
-                self._memory[entry.index] = encode_mesh(vertices, kps, entry.clip.mask, entry.clip.fps)
-            return self._memory[entry.index]
+                body = encode_mesh(vertices, kps, entry.clip.mask, entry.clip.fps)
+                self._remember(entry.index, body)
+            return body
 
     def _cached(self, entry: Entry) -> np.ndarray | None:
         path = self.cache_path(entry)

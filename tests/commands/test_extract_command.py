@@ -286,3 +286,27 @@ def test_extract_through_the_server(pose_server, tmp_path):
     assert len(r) == len(l) == 12 and r.mask.all()
     # JPEG on the wire (quality 95): close to the local result, not equal
     assert np.linalg.norm(r.keypoints - l.keypoints, axis=-1).mean() < 0.005
+
+
+def test_a_video_longer_than_a_clip_may_hold_becomes_several_clips(videos, tmp_path, monkeypatch):
+    """With a clip limit of 20 frames (MAX_CLIP_FRAMES, 100,001 in use), the 48 frames of one
+    video become clips of 20, 20 and 8 frames that load and cover the video in order; a
+    clip over the limit is refused when saved and when read."""
+    import smashg_torch.data.dataset as dataset_module
+    import smashg_torch.pose.extract as extract_module
+    from smashg_torch.data.dataset import Clip, save_clip
+    from smashg_torch.errors import DatasetError
+
+    monkeypatch.setattr(extract_module, "MAX_CLIP_FRAMES", 20)
+    monkeypatch.setattr(dataset_module, "MAX_CLIP_FRAMES", 20)
+    extract(videos["moving"], "--out", tmp_path / "cut", "--label", "ok", "--backend", "mediapipe-lite")
+    clips = load_dataset(tmp_path / "cut").clips
+    assert [len(c) for c in clips] == [20, 20, 8]
+    assert np.concatenate([c.extra["frame_index"] for c in clips]).tolist() == list(range(N_FRAMES))
+    with pytest.raises(DatasetError, match="21 frames, more than a clip may hold"):
+        save_clip(Clip("long", "ok", np.ones(21, bool), keypoints=np.zeros((21, 21, 3))), tmp_path / "long.npz")
+    monkeypatch.setattr(dataset_module, "MAX_CLIP_FRAMES", 30)
+    save_clip(Clip("long", "ok", np.ones(21, bool), keypoints=np.zeros((21, 21, 3))), tmp_path / "long.npz")
+    monkeypatch.setattr(dataset_module, "MAX_CLIP_FRAMES", 20)
+    with pytest.raises(DatasetError, match="more than a clip may hold"):
+        dataset_module.load_clip(tmp_path / "long.npz")

@@ -230,3 +230,62 @@ def test_half_sent_requests_time_out_and_connections_are_capped(viewer_folder, m
             s.close()
         time.sleep(0.1)
         assert get(srv, "/api/info")[0] == 200  # and the viewer serves again
+
+
+def test_a_slow_fit_of_one_clip_does_not_hold_up_another(served, monkeypatch):
+    """One clip's IK running (held here until released) while another clip, fitted before, is
+    asked for: it is answered at once from memory."""
+    import threading
+    import time
+
+    folder, cat, srv = served
+    slow, quick = [e for e in cat.entries if e.kind == "real"][:2]
+    meshes = Meshes(write_cache=False)
+    meshes.mesh(quick)
+    release, started = threading.Event(), threading.Event()
+    real_fit = meshes._fit
+
+    def held_fit(entry):
+        started.set()
+        release.wait(30)
+        return real_fit(entry)
+
+    monkeypatch.setattr(meshes, "_fit", held_fit)
+    t = threading.Thread(target=meshes.mesh, args=(slow,))
+    t.start()
+    assert started.wait(30)
+    t0 = time.monotonic()
+    done = []
+    q = threading.Thread(target=lambda: done.append(meshes.mesh(quick)))
+    q.start()
+    q.join(5)
+    waited = time.monotonic() - t0
+    release.set()
+    t.join(60)
+    q.join(60)
+    assert done and waited < 5, f"a fitted clip waited {waited:.1f} s behind another clip's fit"
+
+
+def test_the_mesh_memory_is_bounded(served):
+    folder, cat, srv = served
+    entries = [e for e in cat.entries][:3]
+    one = len(Meshes(write_cache=False).mesh(entries[0]))
+    meshes = Meshes(write_cache=False, memory_bytes=int(1.5 * one))
+    for e in entries:
+        meshes.mesh(e)
+    assert 0 < meshes.memory_used() <= 1.5 * one
+    assert list(meshes._memory) == [entries[-1].index]  # the least recently asked for went first
+
+
+def test_a_clip_longer_than_the_viewer_shows_is_skipped_with_a_warning(tmp_path):
+    from smashg_torch.data.dataset import Clip, Dataset, save_dataset
+    from smashg_torch.viewer.catalog import MAX_FRAMES
+
+    rng = np.random.default_rng(0)
+    base = rng.normal(size=(1, 21, 3)) * 0.05
+    long = Clip("long", "ok", np.ones(MAX_FRAMES + 1, bool), keypoints=np.repeat(base, MAX_FRAMES + 1, 0))
+    short = Clip("short", "ok", np.ones(30, bool), keypoints=np.repeat(base, 30, 0))
+    save_dataset(Dataset([long, short], ["ok"]), tmp_path / "d")
+    cat = build_catalog([tmp_path])
+    assert [e.clip.name for e in cat.entries] == ["short"]
+    assert any("long" in w and f"{MAX_FRAMES + 1} frames" in w for w in cat.warnings), cat.warnings
