@@ -26,6 +26,17 @@ for _finger in FINGERS:
         _KEYPOINT_COLOR[_k] = FINGER_COLORS[_finger]
 
 
+def bone_colors() -> list[list[int]]:
+    """RGB of each bone of :data:`~smashg_torch.layout.BONES`, as the videos draw it (the colour of
+    its finger; the palm's grey), for the browser viewer."""
+    return [list(_KEYPOINT_COLOR[c]) for _, c in BONES]
+
+
+def keypoint_colors() -> list[list[int]]:
+    """RGB of each of the 21 keypoints, as the videos draw them (the wrist grey)."""
+    return [list(c) for c in _KEYPOINT_COLOR]
+
+
 def background(size: tuple[int, int]) -> np.ndarray:
     width, height = size
     frame = np.empty((height, width, 3), np.uint8)

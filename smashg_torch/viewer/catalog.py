@@ -51,6 +51,7 @@ class Entry:
         folder = self.root.name if self.dataset == self.root else f"{self.root.name}/{self.dataset.relative_to(self.root).as_posix()}"
         return {"id": self.index, "name": self.clip.name, "label": self.clip.label, "kind": self.kind,
                 "frames": len(self.clip), "fps": float(self.clip.fps), "folder": folder,
+                "sequence": isinstance(self.clip.extra, dict) and "segment_label" in self.clip.extra,
                 "source": self.clip.provenance.get("source", "") if isinstance(self.clip.provenance, dict) else ""}
 
 

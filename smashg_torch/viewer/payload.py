@@ -219,7 +219,7 @@ class Planes:
             return self._sequence_plane(entry, segments)
         model, folder = self._model(entry.label)
         if model is None:
-            return {"model": None, "why": f"no trained model for {entry.label!r} under the served folders"}
+            return self._plane_without_model(entry)
         try:
             own = standardised(model, entry.clip)
             plane = self._gesture_plane(entry.label, model) or _GesturePlane.fit(model, {entry.index: own})
@@ -229,6 +229,45 @@ class Planes:
         return {"model": f"{folder.parent.name}/{folder.name}", "gesture": entry.label,
                 "bounds": plane.bounds, "grid": plane.grid, "arrows": plane.arrows,
                 "trajectory": _path(plane.pca, own), "others": others[:12], "explained": plane.explained}
+
+    def warm(self) -> None:
+        """Make the plane of every gesture that has a model (loading the model, standardising its
+        real clips, the field on the grid) before anyone asks: the viewer runs this in a
+        background thread at start, so that the first plane of a gesture is not a wait."""
+        for gesture in list(self.catalog.models):
+            entry = next((e for e in self.catalog.entries if e.label == gesture), None)
+            if entry is not None:
+                try:
+                    self.plane(entry)
+                except Exception:  # noqa: BLE001 - a request for it will say what is wrong
+                    pass
+
+    def _plane_without_model(self, entry: Entry) -> dict:
+        """No model for the gesture: its real clips (and this one) in the PCA plane of their
+        default features, standardised by their own mean and spread, and the command that trains
+        one where the viewer will find it."""
+        from ..features import FeatureSpec, clip_states
+
+        label, root = entry.label, entry.root
+        data = entry.dataset.relative_to(root).as_posix() if entry.dataset != root else "."
+        command = (f"python -m smashg_torch.train gesture={label} model=krr data.path={root / data} data.generate=false "
+                   f"checkpoint_dir={root / 'checkpoints'}")
+        why = f"no trained model for {label!r} under the served folders; to draw its field, train one: {command}"
+        spec = FeatureSpec()
+        try:
+            clips = {e.index: clip_states(e.clip, spec) for e in self.catalog.entries if e.kind == "real" and e.label == label}
+            clips[entry.index] = clip_states(entry.clip, spec)
+        except SmashgError as exc:
+            return {"model": None, "why": f"{why} (and its clips cannot be drawn: {exc})", "command": command}
+        stacked = np.concatenate([z[np.isfinite(z).all(axis=1)] for z in clips.values()])
+        mean, sd = stacked.mean(axis=0), stacked.std(axis=0) + 1e-9
+        clips = {i: (z - mean) / sd for i, z in clips.items()}
+        pca, lo, hi = _plane_of(list(clips.values()))
+        return {"model": None, "why": why, "command": command, "gesture": label,
+                "bounds": [lo.round(4).tolist(), hi.round(4).tolist()], "grid": [], "arrows": [],
+                "trajectory": _path(pca, clips[entry.index]),
+                "others": [_path(pca, z) for i, z in clips.items() if i != entry.index][:12],
+                "explained": [round(float(v), 3) for v in pca.explained_variance_ratio_]}
 
     def _gesture_plane(self, gesture: str, model) -> "_GesturePlane | None":
         """The plane of a gesture's real clips and its model's field on it, made once per gesture

@@ -101,6 +101,7 @@ class ViewerServer(ThreadingHTTPServer):
         self.catalog = catalog
         self.meshes = meshes or Meshes()
         self.planes = Planes(catalog)
+        threading.Thread(target=self.planes.warm, name="viewer-planes", daemon=True).start()
         self.quiet = quiet
         self.log = log or (lambda m: print(m, file=sys.stderr, flush=True))
         self._faces: bytes | None = None
@@ -116,7 +117,10 @@ class ViewerServer(ThreadingHTTPServer):
 
     def info(self) -> dict:
         kinds = [e.kind for e in self.catalog.entries]
-        return {"bones": [list(b) for b in BONES], "joints": list(JOINT_NAMES),
+        from ..rendering.skeleton import bone_colors, keypoint_colors
+
+        return {"bones": [list(b) for b in BONES], "bone_colors": bone_colors(), "keypoint_colors": keypoint_colors(),
+                "joints": list(JOINT_NAMES),
                 "folders": [r.name for r in self.catalog.roots], "clips": len(kinds),
                 "real": kinds.count("real"), "synthesised": kinds.count("synthesised"),
                 "models": {g: f"{d[0].parent.name}/{d[0].name}" for g, d in self.catalog.models.items()}}
