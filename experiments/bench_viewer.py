@@ -3,12 +3,20 @@
 binary payload against the same numbers as JSON lists of floats.
 
     python experiments/bench_viewer.py --data data/builtin --clips 6
+    python experiments/bench_viewer.py --page runs/demo      # time to the first hand on screen
+
 
 For each of the first --clips clips of a dataset (copied to a temporary folder, so nothing is
 written beside the real data): the first request (batched IK + skinning + encoding, the cache
 written), a request from a fresh server process's point of view (the cache file read), and a
 repeat (memory). Sizes: the binary payload (float32 vertices per frame, keypoints, mask) and the
 same arrays as a JSON list of floats rounded to 5 decimals, as a naive page would get them.
+
+``--page FOLDER`` instead opens the page on FOLDER (e.g. the demo's output; copied to a temporary
+folder) in headless Chromium at 1280x800 and times, from the moment the page is asked for: the
+first hand on screen (view A or B, whichever comes first), both hands, and both planes; once
+cold (no mesh cache: the IK runs) and once warm (a new page on the same server: the caches and
+the planes made). Needs Chromium and Playwright, as the browser tests do.
 """
 from __future__ import annotations
 
@@ -29,11 +37,54 @@ from smashg_torch.data.builtin import open_dataset  # noqa: E402
 from smashg_torch.viewer import Meshes, build_catalog, decode_mesh  # noqa: E402
 
 
+def page_rows(folder: Path, chromium: str = "/usr/bin/chromium") -> None:
+    from playwright.sync_api import sync_playwright
+
+    from smashg_torch.viewer import ViewerThread
+
+    flags = ["--headless", "--no-sandbox", "--disable-gpu", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
+
+    def wait(page, selector_any, t0, timeout=300.0):
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            for sel in selector_any:
+                if page.locator(f"body[{sel}]").count():
+                    return time.perf_counter() - t0
+            time.sleep(0.01)
+        return float("nan")
+
+    with tempfile.TemporaryDirectory() as tmp:
+        served = Path(tmp) / folder.name
+        shutil.copytree(folder, served, ignore=shutil.ignore_patterns(".*.viewer.npz"))
+        cat = build_catalog([served])
+        rows = []
+        with ViewerThread(cat, port=0) as srv, sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=chromium, args=flags)
+            for run in ("cold (no cache; the viewer just started)", "warm (a second page)"):
+                page = browser.new_page(viewport={"width": 1280, "height": 800})
+                t0 = time.perf_counter()
+                page.goto(srv.url)
+                first = wait(page, ["data-hand-a='1'", "data-hand-b='1'"], t0)
+                both = wait(page, ["data-hand-a='1'][data-hand-b='1'"], t0)
+                ready = wait(page, ["data-ready='1'"], t0)
+                rows.append((run, first, both, ready))
+                page.close()
+            browser.close()
+    print(f"page on {folder} ({len(cat.entries)} clips), headless Chromium 1280x800")
+    print("| page load | first hand on screen s | both hands s | both planes s |")
+    print("|---|---:|---:|---:|")
+    for run, first, both, ready in rows:
+        print(f"| {run} | {first:.2f} | {both:.2f} | {ready:.2f} |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", default="data/builtin", help="a dataset folder (made if it is the built-in one and absent)")
     ap.add_argument("--clips", type=int, default=6, help="how many clips to time (default: 6)")
+    ap.add_argument("--page", default=None, help="a folder to open the page on, to time the first hand on screen (see above)")
     args = ap.parse_args()
+    if args.page:
+        return page_rows(Path(args.page))
     torch.set_num_threads(1)
     ds = open_dataset(args.data, generate=True)
     with tempfile.TemporaryDirectory() as tmp:

@@ -36,6 +36,7 @@ import copy
 import csv
 import io
 import math
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -171,16 +172,19 @@ def run_metrics(traj: np.ndarray, ref: np.ndarray, times: np.ndarray, ref_final:
 
 def run_comparison(model, z0: np.ndarray, deltas=DEFAULT_DELTAS, solvers=DEFAULT_SOLVERS, horizon: float = 30.0,
                    ref_rtol: float = REF_RTOL, ref_atol: float = REF_ATOL, bound: float | None = None,
-                   terminal_tol: float = TERMINAL_TOL) -> Comparison:
+                   terminal_tol: float = TERMINAL_TOL, say=None) -> Comparison:
     """Integrate the starts ``z0`` (N, D, standardised) with every solver at every delta over
     ``[0, horizon]`` and score each run against a dopri5 reference at the same times.
 
     ``model``: a :class:`~smashg_torch.dynamics.GestureModel` (or anything with ``.field()``) or
     a :class:`~smashg_torch.dynamics.VectorField`. ``bound``: the ``|z|`` beyond which a run
     counts as diverged (default: 3 x the largest ``|z|`` of ``z0`` and the reference).
-    See the module docstring for the metric definitions.
+    See the module docstring for the metric definitions. ``say``: called with a line of progress
+    before the reference solve and before and after each run (``compare`` prints them to stderr).
     """
     from ..dynamics import integrate
+
+    say = say or (lambda line: None)
 
     check_positive("horizon", horizon)
     check_positive("terminal_tol", terminal_tol)
@@ -198,9 +202,11 @@ def run_comparison(model, z0: np.ndarray, deltas=DEFAULT_DELTAS, solvers=DEFAULT
 
     grids = {d: np.arange(steps[d] + 1) * d for d in deltas}
     ref_times = np.unique(np.round(np.concatenate(list(grids.values())), 9))
+    say(f"reference: dopri5 (rtol {ref_rtol:g}) of {len(z0)} starts at {len(ref_times)} times in [0, {horizon:g}] ...")
     t0 = time.perf_counter()
     ref = reference_solution(f, z0, ref_times, ref_rtol, ref_atol)
     ref_seconds = time.perf_counter() - t0
+    say(f"reference: done in {ref_seconds:.1f} s")
     index = {d: np.searchsorted(ref_times, np.round(grids[d], 9)) for d in deltas}
     ref_max = float(np.nanmax(np.abs(np.where(np.isfinite(ref), ref, np.nan)))) if np.isfinite(ref).any() else math.inf
     if bound is None:
@@ -208,8 +214,11 @@ def run_comparison(model, z0: np.ndarray, deltas=DEFAULT_DELTAS, solvers=DEFAULT
     ref_final = ref[:, -1]
 
     rows, runs = [], {}
+    total, done = len(solvers) * len(deltas), 0
     for s in solvers:
         for d in deltas:
+            done += 1
+            say(f"[{done}/{total}] {s}, delta {d:g} ({steps[d]} steps) ...")
             t1 = time.perf_counter()
             with torch.no_grad():
                 traj = integrate(f, z0, steps[d], d, s, ref_rtol, ref_atol).cpu().numpy()
@@ -368,7 +377,8 @@ def compare_checkpoint(s: ComparisonSettings, command: str) -> CheckpointCompari
     train_z = setup.standardised(setup.starts)
     train_max = max_abs(np.concatenate(train_z))
     bound = s.bound_factor * train_max
-    c = run_comparison(setup.model, z0, deltas, solvers, s.horizon, s.ref_rtol, s.ref_atol, bound, s.terminal_tol)
+    c = run_comparison(setup.model, z0, deltas, solvers, s.horizon, s.ref_rtol, s.ref_atol, bound, s.terminal_tol,
+                       say=lambda line: print(f"compare: {line}", file=sys.stderr, flush=True))
 
     table = to_markdown(c.rows)
     title = f"Solvers on '{setup.gesture}' ({s.model}), {s.n} starts, t in [0, {s.horizon:g}]"

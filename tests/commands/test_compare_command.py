@@ -41,6 +41,12 @@ def test_compare_command_writes_table_csv_json_and_plots(env, tmp_path):
     assert len(table) == 2 + 4 and table[0].startswith("| solver | delta | steps | jitter |")
     assert table[2].startswith("| euler | 0.5 | 12 |") and table[5].startswith("| rk4 | 1 | 6 |")
     assert "\n".join(table) in r.stdout and "reference: dopri5 rtol 1e-09, atol 1e-11" in r.stdout
+    # progress on stderr, as it goes: the reference solve, then each of the four runs
+    progress = [line for line in r.stderr.splitlines() if line.startswith("compare: ")]
+    assert progress[0].startswith("compare: reference: dopri5") and progress[1].startswith("compare: reference: done in")
+    assert [line.split(" ...")[0] for line in progress[2:]] == [
+        "compare: [1/4] euler, delta 0.5 (12 steps)", "compare: [2/4] euler, delta 1 (6 steps)",
+        "compare: [3/4] rk4, delta 0.5 (12 steps)", "compare: [4/4] rk4, delta 1 (6 steps)"]
     cfg = json.loads((out / "compare.json").read_text())
     assert cfg["deltas"] == [0.5, 1.0] and cfg["solvers"] == ["euler", "rk4"] and cfg["horizon"] == 6 and len(cfg["rows"]) == 4
     for s in ("euler", "rk4"):
