@@ -53,23 +53,30 @@ def page_rows(folder: Path, chromium: str = "/usr/bin/chromium") -> None:
             time.sleep(0.01)
         return float("nan")
 
-    with tempfile.TemporaryDirectory() as tmp:
-        served = Path(tmp) / folder.name
-        shutil.copytree(folder, served, ignore=shutil.ignore_patterns(".*.viewer.npz"))
-        cat = build_catalog([served])
-        rows = []
-        with ViewerThread(cat, port=0) as srv, sync_playwright() as pw:
-            browser = pw.chromium.launch(executable_path=chromium, args=flags)
-            for run in ("cold (no cache; the viewer just started)", "warm (a second page)"):
-                page = browser.new_page(viewport={"width": 1280, "height": 800})
-                t0 = time.perf_counter()
-                page.goto(srv.url)
-                first = wait(page, ["data-hand-a='1'", "data-hand-b='1'"], t0)
-                both = wait(page, ["data-hand-a='1'][data-hand-b='1'"], t0)
-                ready = wait(page, ["data-ready='1'"], t0)
-                rows.append((run, first, both, ready))
-                page.close()
-            browser.close()
+    def open_page(browser, url):
+        page = browser.new_page(viewport={"width": 1280, "height": 800})
+        t0 = time.perf_counter()
+        page.goto(url)
+        times = (wait(page, ["data-hand-a='1'", "data-hand-b='1'"], t0), wait(page, ["data-hand-a='1'][data-hand-b='1'"], t0),
+                 wait(page, ["data-ready='1'"], t0))
+        page.close()
+        return times
+
+    rows = []
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=chromium, args=flags)
+        for delay in (0.0, 8.0):
+            with tempfile.TemporaryDirectory() as tmp:
+                served = Path(tmp) / folder.name
+                shutil.copytree(folder, served, ignore=shutil.ignore_patterns(".*.viewer.npz"))  # no mesh cache
+                cat = build_catalog([served])
+                with ViewerThread(cat, port=0) as srv:
+                    time.sleep(delay)
+                    when = "at once" if not delay else f"{delay:g} s after it started"
+                    rows.append((f"a new viewer, no mesh cache; page opened {when}", *open_page(browser, srv.url)))
+                    if delay:
+                        rows.append(("the same viewer, a second page", *open_page(browser, srv.url)))
+        browser.close()
     print(f"page on {folder} ({len(cat.entries)} clips), headless Chromium 1280x800")
     print("| page load | first hand on screen s | both hands s | both planes s |")
     print("|---|---:|---:|---:|")

@@ -38,9 +38,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
-from scipy.special import betainc
 
 from .. import GESTURES
 from ..layout import FINGER_KEYPOINTS, NUM_KEYPOINTS
@@ -305,6 +303,8 @@ def _solve(pose: HandPose, shape: HandShape, free: np.ndarray, goal, reg, prior:
         return np.concatenate([goal(pose_keypoints(HandPose(a), shape)), reg * (x - prior)])
 
     x0 = np.clip(start[free], lo + 1e-6, hi - 1e-6)
+    from scipy.optimize import least_squares  # here, not at the top: the hand model imports this module (1.4 s)
+
     sol = least_squares(residual, x0, bounds=(lo, hi), method="trf", x_scale=1.0, xtol=1e-8, ftol=1e-8, max_nfev=200)
     start[free] = sol.x
     return HandPose(start)
@@ -418,6 +418,8 @@ def _rotation_amount(rng: np.random.Generator, spec: tuple[float, float]) -> flo
 
 def _profile(u: np.ndarray, a: float, b: float) -> np.ndarray:
     """Monotone 0 -> 1 progress: the regularized incomplete beta function (a beta CDF)."""
+    from scipy.special import betainc
+
     return betainc(a, b, np.clip(u, 0.0, 1.0))
 
 

@@ -65,6 +65,17 @@ class Catalog:
     def get(self, index: int) -> Entry | None:
         return self.entries[index] if 0 <= index < len(self.entries) else None
 
+    def first_pair(self) -> list[Entry]:
+        """The clips the page opens with (viewer.js picks the same): the first real clip, and a
+        synthesised one of its gesture (else any synthesised one, else the second clip)."""
+        if not self.entries:
+            return []
+        real = next((e for e in self.entries if e.kind == "real"), self.entries[0])
+        synth = (next((e for e in self.entries if e.kind == "synthesised" and e.label == real.label), None)
+                 or next((e for e in self.entries if e.kind == "synthesised"), None)
+                 or self.entries[min(1, len(self.entries) - 1)])
+        return [real] if synth is real else [real, synth]
+
     def same_gesture(self, entry: Entry, kind: str | None = "real") -> list[Entry]:
         return [e for e in self.entries if e.label == entry.label and (kind is None or e.kind == kind)]
 

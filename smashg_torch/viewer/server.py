@@ -101,7 +101,7 @@ class ViewerServer(ThreadingHTTPServer):
         self.catalog = catalog
         self.meshes = meshes or Meshes()
         self.planes = Planes(catalog)
-        threading.Thread(target=self.planes.warm, name="viewer-planes", daemon=True).start()
+        threading.Thread(target=self.warm, name="viewer-warm", daemon=True).start()
         self.quiet = quiet
         self.log = log or (lambda m: print(m, file=sys.stderr, flush=True))
         self._faces: bytes | None = None
@@ -124,6 +124,18 @@ class ViewerServer(ThreadingHTTPServer):
                 "folders": [r.name for r in self.catalog.roots], "clips": len(kinds),
                 "real": kinds.count("real"), "synthesised": kinds.count("synthesised"),
                 "models": {g: f"{d[0].parent.name}/{d[0].name}" for g, d in self.catalog.models.items()}}
+
+    def warm(self) -> None:
+        """Before anyone asks, in a background thread: the hand model and its faces, the meshes of
+        the two clips the page shows first (:meth:`Catalog.first_pair`), then every gesture's
+        plane. A request for any of them meanwhile waits for it instead of doing it twice."""
+        try:
+            self.faces()
+            for entry in self.catalog.first_pair():
+                self.meshes.mesh(entry)
+        except Exception:  # noqa: BLE001 - the page's request for it will say what is wrong
+            pass
+        self.planes.warm()
 
     def faces(self) -> bytes:
         if self._faces is None:

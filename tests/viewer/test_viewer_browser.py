@@ -201,6 +201,12 @@ def test_the_viewer_shows_the_hand_as_the_video_does(page, tmp_path):
     video = cv2.imread(str(last))
     bg = (np.asarray(BACKGROUND[:3]) * 255).round()[::-1]
     rendered = silhouette(video, bg)
+    keep = os.environ.get("SMASHG_VIEWER_PAIR")  # the README's docs/viewer.png: the page beside the video frame
+    if keep:
+        shot = png(page.screenshot())
+        frame = cv2.resize(video, (shot.shape[0] * video.shape[1] // video.shape[0], shot.shape[0]))
+        cv2.putText(frame, "the video's frame", (12, 30), cv2.FONT_HERSHEY_SIMPLEX, 0.8, (60, 60, 60), 2, cv2.LINE_AA)
+        cv2.imwrite(keep, np.concatenate([shot, np.full((shot.shape[0], 8, 3), 255, np.uint8), frame], axis=1))
     iou = (shown & rendered).sum() / (shown | rendered).sum()
     flipped = (shown[::-1] & rendered).sum() / (shown[::-1] | rendered).sum()
     assert iou > 0.7 and iou > flipped + 0.1, f"silhouettes overlap {iou:.2f} (upside down: {flipped:.2f})"
