@@ -44,6 +44,17 @@ def _scatter(ax, pca: PCA, frames_by_label: dict[str, np.ndarray], alpha=0.35):
         ax.scatter(p[:, 0], p[:, 1], s=4, color=_COLORS[i % 10], alpha=alpha, label=label, linewidths=0)
 
 
+def legend(ax, **kwargs):
+    """``ax.legend`` with every marker drawn opaque and large enough to see (the scatters are
+    faint and tiny on purpose; their legend entries must not be)."""
+    kwargs.setdefault("fontsize", 7)
+    kwargs.setdefault("markerscale", 3)
+    leg = ax.legend(**kwargs)
+    for handle in getattr(leg, "legend_handles", getattr(leg, "legendHandles", [])):
+        handle.set_alpha(1.0)
+    return leg
+
+
 def field_on_grid(model: GestureModel, pca: PCA, lo: np.ndarray, hi: np.ndarray, n: int = 50):
     """Grid (n*n, 2) over [lo, hi] in the plane, decoded to feature space, stepped once,
     projected back. Returns (grid, arrows) with arrows = projected step - grid."""
@@ -74,8 +85,9 @@ def plot_vector_fields(models: dict[str, GestureModel], pca: PCA, frames_by_labe
         # one step can span many grid cells: scale so the longest arrow covers 3 cells; colour = true length
         norm = np.linalg.norm(arrows, axis=1)
         shrink = max(norm.max() / (3 * (hi[0] - lo[0]) / (grid - 1)), 1e-12)
-        ax.quiver(pts[:, 0], pts[:, 1], arrows[:, 0], arrows[:, 1], norm, angles="xy", scale_units="xy",
-                  scale=shrink, cmap="viridis", width=0.0022, alpha=0.9)
+        q = ax.quiver(pts[:, 0], pts[:, 1], arrows[:, 0], arrows[:, 1], norm, angles="xy", scale_units="xy",
+                      scale=shrink, cmap="viridis", width=0.0022, alpha=0.9)
+        fig.colorbar(q, ax=ax, fraction=0.046, pad=0.02).set_label("true step length (PC units)", fontsize=7)
         ax.text(0.01, 0.01, f"arrows x{1 / shrink:.2g}", transform=ax.transAxes, fontsize=7)
         ax.set_title(f"vector field: {g}")
         ax.set_xlim(lo[0], hi[0])
@@ -84,7 +96,7 @@ def plot_vector_fields(models: dict[str, GestureModel], pca: PCA, frames_by_labe
         ax.set_ylabel("PC 2")
     for ax in list(axes.flat)[len(names):]:
         ax.axis("off")
-    axes.flat[0].legend(loc="best", fontsize=7, markerscale=3)
+    legend(axes.flat[0], loc="best")
     fig.suptitle(f"Learned dynamics: one step on a {grid}x{grid} grid in the plane of the first two principal components\n"
                  "(arrows: the projected step, shortened by the factor shown; colour: its true length)")
     return _save(fig, path)
@@ -102,33 +114,33 @@ def plot_synthesis(model: GestureModel, z: np.ndarray, pca: PCA, frames_by_label
     hands = keypoints is not None
     fig = plt.figure(figsize=(15 + 2.6 * hands, 6))
     cols = (n_features + 1) // 2
-    gs = fig.add_gridspec(2, 1 + cols + hands, width_ratios=[2.2] + [1] * cols + [1.1] * hands)
+    gs = fig.add_gridspec(2, 1 + cols + hands, width_ratios=[2.2] + [1] * cols + [1.1] * hands, hspace=0.3)
     if hands:
         for row, (t, which) in enumerate(((0, "first"), (-1, "last"))):
             a = fig.add_subplot(gs[row, -1])
-            shown = keypoints[:8] if bands else keypoints  # samples: a few hands, so each can be seen
+            shown = keypoints[:5]  # a few hands side by side (overlaid, noisy starts were a tangle)
+            width = max(float(np.ptp(kp[t][:, 0])) for kp in shown) * 1.25 + 1e-9
             for i, kp in enumerate(shown):
-                draw_skeleton(a, kp[t] - kp[t, :1], color=f"C{i % 10}", lw=1)
+                draw_skeleton(a, kp[t] - kp[t, :1] + [i * width, 0.0, 0.0], color=f"C{i % 10}", lw=1)
             a.set_aspect("equal")
             a.invert_yaxis()
             a.set_xticks([])
             a.set_yticks([])
-            a.set_title(f"{which} hands ({len(shown)} of {len(keypoints)} overlaid)" if bands else f"{which} hands (overlaid)",
-                        fontsize=9)
+            a.set_title(f"{which} hands ({len(shown)} of {len(keypoints)}, side by side)", fontsize=9)
     ax = fig.add_subplot(gs[:, 0])
     _scatter(ax, pca, frames_by_label, alpha=0.2)
     for i, traj in enumerate(z):
         p = pca.transform(traj)
-        ax.plot(p[:, 0], p[:, 1], "-", color="k", lw=0.6 if bands else 1.2, alpha=0.45 if bands else 0.9,
+        ax.plot(p[:, 0], p[:, 1], "-", color="C3", lw=0.6 if bands else 1.2, alpha=0.45 if bands else 0.9,
                 label=("posterior samples" if bands else "synthesised") if i == 0 else None)
-        ax.plot(p[0, 0], p[0, 1], "o", color="k", ms=4)
+        ax.plot(p[0, 0], p[0, 1], "o", color="C3", ms=4)
     if bands:
         pm = pca.transform(z.mean(axis=0))
-        ax.plot(pm[:, 0], pm[:, 1], "-", color="C3", lw=2.2, label="mean of the samples")
+        ax.plot(pm[:, 0], pm[:, 1], "-", color="k", lw=2.2, label="mean of the samples")
     ax.set_title(f"{len(z)} {'sampled' if bands else 'synthesised'} '{model.gesture}' trajectories (o = start)")
     ax.set_xlabel("PC 1")
     ax.set_ylabel("PC 2")
-    ax.legend(fontsize=7, markerscale=3)
+    legend(ax)
     stacked = np.concatenate([t[np.isfinite(t).all(axis=1)] for t in train_z])
     top = np.argsort(stacked.std(axis=0))[::-1][:n_features]
     for k, fi in enumerate(top):
@@ -143,7 +155,8 @@ def plot_synthesis(model: GestureModel, z: np.ndarray, pca: PCA, frames_by_label
             for traj in z:
                 a.plot(traj[:, fi], color="C3", lw=1)
         a.set_title(feature_names[fi] if fi < len(feature_names) else f"feature {fi}", fontsize=9)
-        a.set_xlabel("step", fontsize=8)
+        if k % 2 == 1 or k == len(top) - 1:  # the bottom row only: a top-row label sat on the title below it
+            a.set_xlabel("step", fontsize=8)
     fig.suptitle("Posterior samples: mean +- 2 sd (red band) against the training clips (grey), standardised units" if bands
                  else "Synthesis (red) against the training clips (grey), standardised units")
     return _save(fig, path)
@@ -162,7 +175,7 @@ def plot_speeds(model: GestureModel, z0: np.ndarray, pca: PCA, frames_by_label: 
     ax.set_title(f"'{model.gesture}': one start at several speeds ({steps} steps)")
     ax.set_xlabel("PC 1")
     ax.set_ylabel("PC 2")
-    ax.legend(fontsize=8)
+    legend(ax, fontsize=8, markerscale=1)
     ax2.set_title(f"feature '{feature_name or feature}' per step")
     ax2.set_xlabel("step")
     ax2.legend(fontsize=8)

@@ -16,7 +16,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .plots import _save, _scatter, fit_plane  # noqa: E402
+from .plots import _save, _scatter, fit_plane, legend  # noqa: E402
 
 
 def drawable(traj: np.ndarray, bound: float = np.inf) -> int:
@@ -56,7 +56,7 @@ def plot_rollout(z: np.ndarray, times: np.ndarray, frames_by_label: dict[str, np
     ax.set_title("PCA plane of the dataset's frames (o = start, x = diverged)", fontsize=10)
     ax.set_xlabel("PC 1")
     ax.set_ylabel("PC 2")
-    ax.legend(fontsize=7, markerscale=3)
+    legend(ax)
     for k, fi in enumerate(top_features(train_z, n_features)):
         a = fig.add_subplot(gs[k % 2, 1 + k // 2])
         for t in train_z:
@@ -101,7 +101,7 @@ def plot_solver_speeds(runs: dict[float, np.ndarray], ref_times: np.ndarray, ref
     ax.set_title("PCA plane (o = start, x = diverged)", fontsize=10)
     ax.set_xlabel("PC 1")
     ax.set_ylabel("PC 2")
-    ax.legend(fontsize=7)
+    legend(ax, markerscale=1)
     ax2.set_title(f"feature '{feature_name or feature}' over time", fontsize=10)
     ax2.set_xlabel("time (frames of the training data)")
     ax2.legend(fontsize=7)
