@@ -16,17 +16,16 @@ from __future__ import annotations
 
 import argparse
 
-from .analysis import solver_comparison
-from .analysis.solver_comparison import (BOUND_FACTOR, DEFAULT_DELTAS, DEFAULT_SOLVERS, REF_ATOL, REF_RTOL, TERMINAL_TOL,
-                                         ComparisonSettings, compare_checkpoint, reference_line)
 from .cli import ArgumentParser, user_errors
-from .dynamics import SOLVERS
-from .fileio import command_line
-from .synthesis.setup import MAX_DURATION, MAX_N, MAX_SEED, MAX_STEPS, MAX_VALUES, MIN_TOL, add_setup_args
+from .options import (BOUND_FACTOR, DEFAULT_DELTAS, DEFAULT_SOLVERS, MAX_DURATION, MAX_N, MAX_SEED, MAX_STEPS, MAX_VALUES,
+                      MIN_TOL, REF_ATOL, REF_RTOL, SOLVERS, TERMINAL_TOL, add_setup_args, module_doc)
+
+# the comparison code (torch: seconds to import) is imported once the command line has been read,
+# so that --help answers at once
 
 
 def parse_args(argv=None):
-    lib = solver_comparison.__doc__
+    lib = module_doc("smashg_torch.analysis.solver_comparison")
     metrics = lib[lib.index("Metrics per"):lib.index(":func:`compare_checkpoint`")].rstrip()  # defined once, in the library
     p = ArgumentParser(prog="python -m smashg_torch.compare", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
                        epilog=metrics + "\n\n" + (f"Limits (checked before any work): horizon <= {MAX_DURATION:g}, horizon / delta <= {MAX_STEPS} steps "
@@ -50,6 +49,9 @@ def parse_args(argv=None):
 @user_errors
 def main(argv=None):
     args = parse_args(argv)
+    from .analysis.solver_comparison import ComparisonSettings, compare_checkpoint, reference_line
+    from .fileio import command_line
+
     result = compare_checkpoint(ComparisonSettings(**vars(args)), command_line("compare", argv))
     print(reference_line(result.comparison))
     print(result.table)

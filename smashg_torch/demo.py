@@ -18,7 +18,9 @@ from pathlib import Path
 
 from .cli import ArgumentParser, check_writable, fail, user_errors
 from .errors import SmashgError
-from .pipeline import metrics_table, run_demo
+
+# the pipeline (torch, scikit-learn, matplotlib: seconds to import) is imported once the command
+# line has been read
 
 
 def parse_args(argv=None):
@@ -86,6 +88,8 @@ def check_args(args) -> None:
 def run(args) -> dict:
     """The demo (:func:`smashg_torch.pipeline.run_demo`) with the checked ``args``; prints where it
     wrote and the table of held-out errors, returns the metrics."""
+    from .pipeline import metrics_table, run_demo
+
     metrics, figures = run_demo(**vars(args))
     print(f"\nwrote {Path(args.out)}/summary.md, metrics.json and {len(figures)} figures")
     print(metrics_table(metrics))

@@ -20,15 +20,17 @@ import sys
 import hydra
 from omegaconf import DictConfig
 
-from .analysis.crossval import evaluate_config
-from .analysis.reports import metrics_table, summary_line
 from .cli import run_command, user_errors
 from .config import precheck
 
 
 def run(cfg: DictConfig, echo: bool = True) -> dict:
     """Evaluate as ``cfg`` says, write the report to ``cfg.out`` and (``echo``) print the
-    table; returns the metrics."""
+    table; returns the metrics. (The evaluation code is imported here, after the command line
+    has been read: --help answers at once.)"""
+    from .analysis.crossval import evaluate_config
+    from .analysis.reports import metrics_table, summary_line
+
     result, files = evaluate_config(cfg)
     if echo:
         print(f"\n{metrics_table(result)}\n\n{summary_line(result)}\nwrote {files['metrics'].parent}/"

@@ -26,13 +26,13 @@ import json
 
 from . import DEFAULT_MODEL
 from .cli import ArgumentParser, user_errors
-from .dynamics import onnx as onnx_lib
-from .dynamics.onnx import (DEFAULT_OPSET, FIXED_SOLVERS, MAX_DELTA, MAX_ROLLOUT_STEPS, check_export_args, export_checkpoint,
-                            find_checkpoint)
+from .options import DEFAULT_OPSET, FIXED_SOLVERS, MAX_EXPORT_DELTA as MAX_DELTA, MAX_ROLLOUT_STEPS, module_doc
+
+# the export code (torch, onnx: seconds to import) is imported once the command line has been read
 
 
 def parse_args(argv=None):
-    lib = onnx_lib.__doc__
+    lib = module_doc("smashg_torch.dynamics.onnx")
     graphs = lib[lib.index("Two kinds of graph"):].split("\n\n", 2)  # defined once, in the library
     p = ArgumentParser(prog="python -m smashg_torch.export", description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -54,6 +54,8 @@ def parse_args(argv=None):
 @user_errors
 def main(argv=None) -> None:
     args = parse_args(argv)
+    from .dynamics.onnx import check_export_args, export_checkpoint, find_checkpoint
+
     check_export_args(args.delta, args.rollout_steps, args.out)
     folder = find_checkpoint(args.checkpoints, args.gesture, args.model)
     path, side, dev = export_checkpoint(folder, args.out, args.float32, args.opset, args.rollout_steps, args.delta, args.solver)

@@ -27,8 +27,9 @@ import sys
 from pathlib import Path
 
 from .cli import ArgumentParser, user_errors
-from .hand_model import HAND_MODELS
-from .hand_model.ik import MAX_ITERS, IKSettings, fit_input_file
+from .options import HAND_MODELS, MAX_ITERS, IKSettings
+
+# the IK (torch: seconds to import) is imported once the command line has been read
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -50,6 +51,8 @@ def build_parser() -> argparse.ArgumentParser:
 @user_errors
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    from .hand_model.ik import fit_input_file
+
     poses = fit_input_file(args.input, args.out, clip_name=args.clip, hand=args.hand, mano_dir=args.mano_dir, side=args.side,
                            device=args.device, iters=args.iters, batched=not args.frame_by_frame, progress=args.progress,
                            log=lambda m: print(f"warning: {m}", file=sys.stderr))

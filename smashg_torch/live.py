@@ -23,11 +23,11 @@ from __future__ import annotations
 import argparse
 
 from . import DEFAULT_MODEL
-from .analysis.live import LiveSettings, load_gesture_models, run_live, update_line
+from .analysis.live_settings import LiveSettings
 from .cli import ArgumentParser, user_errors
-from .pose.adapter import load_adapter
-from .pose.extract import make_backend
-from .pose.wire import resolve_token
+
+# the recogniser and the pose network (torch, onnxruntime: seconds to import) are imported once the
+# command line has been read, so that --help answers at once
 
 BACKENDS = {"onnx": "mediapipe", "onnx-lite": "mediapipe-lite", "mediapipe": "mediapipe", "mediapipe-lite": "mediapipe-lite",
             "remote": "remote"}
@@ -64,7 +64,11 @@ def parse_args(argv=None):
 
 @user_errors
 def run(args):
+    from .analysis.live import load_gesture_models, run_live, update_line
+    from .pose.adapter import load_adapter
+    from .pose.extract import make_backend
     from .pose.stream import open_source
+    from .pose.wire import resolve_token
 
     open_source(args.source, fps=args.fps).release()  # a bad --source fails before models load
     models = load_gesture_models(args.models, args.model)

@@ -48,10 +48,11 @@ from __future__ import annotations
 import argparse
 
 from .cli import ArgumentParser, user_errors
-from .dynamics import SOLVERS
-from .fileio import command_line
-from .synthesis.run import RolloutSettings, add_mix_args, add_sample_args, run_rollouts, validity_line
-from .synthesis.setup import MAX_DELTA, MAX_DURATION, MAX_N, MAX_SEED, MAX_STEPS, MAX_VALUES, MIN_TOL, add_setup_args
+from .options import (MAX_DELTA, MAX_DURATION, MAX_N, MAX_SEED, MAX_STEPS, MAX_VALUES, MIN_TOL, SOLVERS, add_mix_args,
+                      add_sample_args, add_setup_args)
+
+# the synthesis code (torch: seconds to import) is imported once the command line has been read,
+# so that --help answers at once
 
 LIMITS_HELP = (f"Limits (checked before any work): steps <= {MAX_STEPS} (raise with --max-steps), n <= {MAX_N}, "
                f"seed in 0 .. {MAX_SEED}, delta <= {MAX_DELTA:g}, delta x steps <= {MAX_DURATION:g}, "
@@ -90,6 +91,9 @@ def parse_args(argv=None):
 @user_errors
 def main(argv=None):
     args = parse_args(argv)
+    from .fileio import command_line
+    from .synthesis.run import RolloutSettings, run_rollouts, validity_line
+
     result = run_rollouts(RolloutSettings(**vars(args)), command_line("rollout", argv))
     for r in result.runs:
         files = "rollout.png and rollout.json" if r.config["files"]["plot"] else "rollout.json"

@@ -32,10 +32,9 @@ import argparse
 
 from . import DEFAULT_MODEL
 from .cli import ArgumentParser, user_errors
-from .dynamics import SOLVERS
-from .fileio import command_line
-from .synthesis.sequence import SequenceSettings, run_sequence
-from .synthesis.setup import DEFAULT_CHECKPOINTS, DEFAULT_DATA, MAX_STEPS
+from .options import DEFAULT_CHECKPOINTS, DEFAULT_DATA, MAX_STEPS, SOLVERS
+
+# the synthesis code (torch: seconds to import) is imported once the command line has been read
 
 
 def parse_args(argv=None):
@@ -66,6 +65,9 @@ def parse_args(argv=None):
 @user_errors
 def main(argv=None):
     args = parse_args(argv)
+    from .fileio import command_line
+    from .synthesis.sequence import SequenceSettings, run_sequence
+
     run = run_sequence(SequenceSettings(**vars(args)), command_line("sequence", argv))
     c, s = run.config, run.config["summary"]
     print(f"wrote {c['n']} sequence(s) of {c['frames']} frames ({' -> '.join(c['gestures'])}, switches at frames "

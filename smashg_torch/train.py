@@ -19,12 +19,16 @@ from omegaconf import DictConfig
 
 from .cli import run_command, user_errors
 from .config import compose, precheck
-from .dynamics.checkpoints import preflight, train_gestures
+
+# the training code (torch, Lightning, scikit-learn: seconds to import) is imported once the
+# command line has been read, so that --help answers at once
 
 
 def run(cfg: DictConfig) -> dict:
     """Train as ``cfg`` says (:func:`~smashg_torch.dynamics.checkpoints.train_gestures`), printing
     each fitted model and a table of the held-out errors; returns {gesture: checkpoint folder}."""
+    from .dynamics.checkpoints import train_gestures
+
     header = [f"\n{'gesture':<12} {'pairs':>6} {'held-out one-step error':>24}"]
 
     def saved(row: dict) -> None:
@@ -45,6 +49,8 @@ def main(argv: list[str] | None = None) -> None:
     argv = sys.argv[1:] if argv is None else list(argv)
     precheck("train", argv)
     if not any(a.startswith("-") for a in argv):
+        from .dynamics.checkpoints import preflight
+
         # bad settings are one line before Hydra writes its run folder (runs/train/...)
         user_errors(lambda: preflight(compose("train", [a for a in argv if not a.lstrip("+~").startswith("hydra")])))()
     _hydra_main()

@@ -52,11 +52,7 @@ from ..synthesis.setup import (MAX_DURATION, SetupOptions, check_max_steps, chec
                                check_positive, check_solver, check_starts, check_tolerance, check_values, load_setup, max_abs,
                                start_states)
 
-DEFAULT_DELTAS = (0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 2.5, 3.0)
-DEFAULT_SOLVERS = ("euler", "midpoint", "rk4")
-REF_RTOL, REF_ATOL = 1e-9, 1e-11
-BOUND_FACTOR = 3.0
-TERMINAL_TOL = 0.25
+from ..options import BOUND_FACTOR, DEFAULT_DELTAS, DEFAULT_SOLVERS, REF_ATOL, REF_RTOL, TERMINAL_TOL  # noqa: E402,F401
 COLUMNS = ["solver", "delta", "steps", "seconds", "jitter", "ref_jitter", "deviation", "deviation_final", "max_abs_z",
            "diverged", "diverged_at", "t_terminal", "ref_t_terminal", "reached", "n"]
 

@@ -7,7 +7,7 @@ from ..errors import DatasetError
 from .dataset import MANIFEST, Dataset, load_dataset
 
 #: the name of the shipped camera dataset wherever a dataset folder is asked for (data=camera)
-PACKAGE_CAMERA = "package:camera"
+from ..options import PACKAGE_CAMERA  # noqa: E402  (defined with the command-line options)
 
 
 def open_dataset(path: str | Path, generate: bool = True, n_clips: int = 9, seed: int = 0, log=print) -> Dataset:

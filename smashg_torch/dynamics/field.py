@@ -13,8 +13,7 @@ from torch import nn
 
 from ..errors import SmashgError
 
-FIXED_SOLVERS = ("euler", "midpoint", "rk4")
-SOLVERS = FIXED_SOLVERS + ("dopri5",)
+from ..options import FIXED_SOLVERS, SOLVERS  # noqa: E402,F401  (defined with the command-line options)
 
 
 class VectorField(nn.Module):

@@ -37,20 +37,16 @@ from .. import DEFAULT_MODEL
 from ..errors import SmashgError
 from ..fileio import atomic_write, write_json
 
-FIXED_SOLVERS = ("euler", "midpoint", "rk4")
+from ..options import FIXED_SOLVERS  # noqa: E402
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
 NP_DTYPES = {"float32": np.float32, "float64": np.float64}
 ORT_TYPES = {"tensor(float)": "float32", "tensor(double)": "float64"}
-DEFAULT_OPSET = 17
-#: the opsets the export accepts: from 13 (the graphs' ops in their current form) to the legacy
-#: (TorchScript) exporter's highest, 20
-OPSET_RANGE = (13, 20)
+from ..options import DEFAULT_OPSET, OPSET_RANGE  # noqa: E402  (defined with the command-line options)
 SIDECAR_FORMAT = "smashg-onnx"
 #: input and output names of each kind of graph
 NAMES = {"field": ("z", "dz"), "rollout": ("z0", "trajectory")}
 #: limits of the command, checked before any work: every step is unrolled into the graph
-MAX_ROLLOUT_STEPS = 1000
-MAX_DELTA = 1000.0
+from ..options import MAX_EXPORT_DELTA as MAX_DELTA, MAX_ROLLOUT_STEPS  # noqa: E402
 
 
 # --- the solver steps, shared by the numpy runner and the unrolled graph ----------------------

@@ -26,7 +26,7 @@ SHIPPED_DIR = Path(__file__).resolve().parents[1] / "shipped"
 #: the ``train`` overrides that make them (``python -m smashg_torch.train`` plus these)
 TRAIN_OVERRIDES = ("data=camera", "gesture=all", "data.holdout=0", "trainer.progress=false")
 #: the folder a user's own training goes to (``train``'s ``checkpoint_dir``), relative to the working folder
-USER_DIR = "checkpoints"
+from ..options import USER_DIR  # noqa: E402  (defined with the command-line options)
 #: the line a command prints when it falls back to them
 NOTE = ("using the shipped {model} checkpoint{s} of {what} (trained on the built-in camera data; "
         "python -m smashg_torch.train writes your own to checkpoints/)")

@@ -22,7 +22,7 @@ from .anatomy import LIMITS_DEG, anatomical_frames, angles_to_pose, limit_violat
 from .base import NUM_BETAS, HandModel, HandModelError
 from .lbs import batch_rodrigues, blend_shapes, forward_kinematics, lbs, skin, vertices2joints
 
-HAND_MODELS = ("builtin", "mano")
+from ..options import HAND_MODELS  # noqa: E402,F401  (defined with the command-line options)
 
 
 def load_hand_model(name: str = "builtin", mano_dir=None, side: str = "left", device="cpu", dtype=torch.float32,

@@ -42,7 +42,6 @@ import json
 import sys
 import time
 import warnings
-from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -58,7 +57,7 @@ from .lbs import batch_rodrigues, left_jacobian, tree_levels
 from .inputs import read_input, short_list
 from .poses import FORMAT_NAME, FORMAT_VERSION, save_poses
 
-MAX_ITERS = 1000  # the most steps fit_input_file accepts (the default 12 converges on clean data)
+from ..options import MAX_ITERS  # noqa: E402,F401  (the most steps fit_input_file accepts)
 PALM_KEYPOINTS = (WRIST, INDEX_MCP, MIDDLE_MCP, RING_MCP, PINKY_MCP)
 _PARENT = torch.tensor([p for p, _ in BONES])
 _CHILD = torch.tensor([c for _, c in BONES])
@@ -84,21 +83,7 @@ class IKError(SmashgError):
     """The keypoints cannot be fitted (no valid frame, bad shapes)."""
 
 
-@dataclass
-class IKSettings:
-    """Weights and steps of the fit (see the module docstring)."""
-
-    iters: int = 12  # Levenberg-Marquardt steps
-    limit_weight: float = 100.0  # per rad² outside a limit
-    prior_weight: float = 1e-3  # per rad² of every free angle
-    smooth_weight: float = 1.0  # per rad² between a frame's angles and the mean of its two neighbours
-    degenerate_ratio: float = 0.05  # knuckles count as collinear below this singular-value ratio
-    fit_shape: bool = True  # fit shared shape coefficients (betas) to the clip, then refine the poses
-    shape_weight: float = 1e-4  # ridge on the betas, m² per unit² per frame
-    cpu_threads: int = 1  # torch threads on CPU during the solve: the tensors are small, and extra threads only wait on each other
-
-    def to_dict(self) -> dict:
-        return asdict(self)
+from ..options import IKSettings  # noqa: E402,F401  (the fit's settings, importable without torch)
 
 
 # ----------------------------------------------------------------------------------------

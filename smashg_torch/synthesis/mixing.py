@@ -9,7 +9,6 @@ poses of the mixes as the weight moves from one gesture to another.
 """
 from __future__ import annotations
 
-import argparse
 import os
 from pathlib import Path
 
@@ -21,13 +20,7 @@ from ..errors import ConfigError, SmashgError
 from ..labels import resolve_label
 from .fields import WEIGHT_TOL, MixedField, Space, check_weights, common_space
 
-MIX_HELP = ("roll out a weighted sum of gesture fields instead of one gesture: LABEL:WEIGHT,... with weights >= 0 "
-            "that sum to 1 (e.g. ok:0.5,paper:0.5); the starts are those of the largest weight's gesture; instead of --gesture")
-
-
-def add_mix_args(p: argparse.ArgumentParser) -> None:
-    """``--mix`` (``rollout``)."""
-    p.add_argument("--mix", default=None, metavar="G:W,...", help=MIX_HELP)
+from ..options import MIX_HELP, add_mix_args  # noqa: E402,F401  (the rollout command's --mix)
 
 
 def parse_mix(text: str, labels: list[str] | None = None, where: str = "the dataset") -> list[tuple[str, float]]:

@@ -30,7 +30,6 @@ The features the standardiser holds fixed get no noise, like the mean field, whi
 """
 from __future__ import annotations
 
-import argparse
 
 import numpy as np
 
@@ -38,18 +37,9 @@ from ..dynamics import GestureModel
 from ..errors import ConfigError, SmashgError
 
 #: ``mean``: integrate the mean field (the default); ``posterior``: sample (:func:`sample_rollout`)
-SAMPLE_MODES = ("mean", "posterior")
+from ..options import SAMPLE_MODES, add_sample_args  # noqa: E402,F401  (the rollout command's --sample)
 #: the solvers a sampled rollout takes its deterministic step from ("map": the model's own step)
 SAMPLE_SOLVERS = ("map", "euler", "midpoint", "rk4")
-
-
-def add_sample_args(p: argparse.ArgumentParser) -> None:
-    """``--sample``: the rollout command's option (see :data:`SAMPLE_MODES`)."""
-    p.add_argument("--sample", default="mean", choices=SAMPLE_MODES,
-                   help="mean: integrate the mean field; posterior: sample from the model's posterior: a hidden "
-                        "trajectory x' = step(x) + sqrt(delta) * s_f(x) * eps (s_f^2 the uncertainty about the field), "
-                        "seen through the frame jitter the model learned (half its step noise); models with a posterior "
-                        "only (gp), fixed-step solvers; the draws follow --seed ""(default: mean)")
 
 
 def has_posterior(model: GestureModel) -> bool:

@@ -10,7 +10,6 @@ that select all this to a command's parser (``rollout`` and ``compare`` share th
 """
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 from dataclasses import dataclass
@@ -30,40 +29,8 @@ from ..fileio import read_npz
 from ..labels import ALL, is_all, resolve_label
 from .instances import synthesize
 
-#: where the starts come from by default: the shipped camera data (what the shipped and the
-#: default-trained checkpoints learnt on); data/builtin (the generator) is made when named and absent
-DEFAULT_DATA = PACKAGE_CAMERA
-BUILTIN_FOLDER = "data/builtin"
-DEFAULT_CHECKPOINTS = USER_DIR
-#: limits checked before any work, so that a typo cannot hang the command or fill the memory
-MAX_STEPS = 100_000        # default of --max-steps
-MAX_N = 100_000            # trajectories / starts
-MAX_DELTA = 1000.0         # time between frames, in frames of the training data
-MAX_DURATION = 1e6         # delta x steps (compare: the horizon)
-MAX_VALUES = 100_000_000   # n x (steps + 1) x D numbers of output (800 MB of float64)
-MIN_TOL = 1e-12            # smallest rtol / atol of dopri5
-MAX_SEED = 2**32 - 1
-
-GESTURE_HELP = ("gesture label of the dataset (e.g. ok, thumbs_up, CShape; thumbs-up or OK where unambiguous), "
-                "or 'all' for the pooled model trained on every gesture (train gesture=all pooled=true)")
-
-
-def add_setup_args(p: argparse.ArgumentParser, gesture_help: str = GESTURE_HELP, gesture_required: bool = True) -> None:
-    """Options shared by ``rollout`` and ``compare``: which model, which data, which starts
-    (``gesture_required=False``: the command checks that ``--gesture`` or an alternative is given)."""
-    p.add_argument("--gesture", required=gesture_required, default=None, help=gesture_help)
-    p.add_argument("--model", default=DEFAULT_MODEL, help=f"registered model name: eflow, krr, rff, gp, node, ... (default: {DEFAULT_MODEL})")
-    p.add_argument("--n", type=int, default=5, help="number of trajectories / starts (default: 5)")
-    p.add_argument("--sigma", type=float, default=0.1, help="start noise, standard deviation in standardised units (default: 0.1)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the start noise (default: 0)")
-    p.add_argument("--checkpoints", default=DEFAULT_CHECKPOINTS,
-                   help="checkpoint folder; the model is read from CHECKPOINTS/<gesture>/<model>/ (default: checkpoints)")
-    p.add_argument("--data", default=DEFAULT_DATA,
-                   help=f"dataset folder the starts come from (default: {DEFAULT_DATA}, the shipped camera data); "
-                        f"the generator's built-in data is made in {BUILTIN_FOLDER} if named and absent")
-    p.add_argument("--out", default=None, help="output folder (default: see above)")
-    p.add_argument("--max-steps", type=int, default=MAX_STEPS,
-                   help=f"refuse more steps than this per trajectory (default: {MAX_STEPS})")
+from ..options import (BUILTIN_FOLDER, DEFAULT_CHECKPOINTS, DEFAULT_DATA, GESTURE_HELP, MAX_DELTA,  # noqa: E402,F401
+                       MAX_DURATION, MAX_N, MAX_SEED, MAX_STEPS, MAX_VALUES, MIN_TOL, add_setup_args)
 
 
 @dataclass
