@@ -112,9 +112,9 @@ def plot_synthesis(model: GestureModel, z: np.ndarray, pca: PCA, frames_by_label
     :mod:`smashg_torch.synthesis.posterior`); the feature panels show their mean +- 2 standard
     deviations per step as a band instead of each trajectory, and the plane their mean on top."""
     hands = keypoints is not None
-    fig = plt.figure(figsize=(15 + 2.6 * hands, 6))
+    fig = plt.figure(figsize=(15 + 4.5 * hands, 6))
     cols = (n_features + 1) // 2
-    gs = fig.add_gridspec(2, 1 + cols + hands, width_ratios=[2.2] + [1] * cols + [1.1] * hands, hspace=0.3)
+    gs = fig.add_gridspec(2, 1 + cols + hands, width_ratios=[2.2] + [1] * cols + [2.6] * hands, hspace=0.3)
     if hands:
         for row, (t, which) in enumerate(((0, "first"), (-1, "last"))):
             a = fig.add_subplot(gs[row, -1])
