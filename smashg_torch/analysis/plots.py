@@ -77,7 +77,8 @@ def plot_vector_fields(models: dict[str, GestureModel], pca: PCA, frames_by_labe
     names = list(models)
     cols = min(3, len(names))
     rows = int(np.ceil(len(names) / cols))
-    fig, axes = plt.subplots(rows, cols, figsize=(5 * cols, 4.3 * rows), squeeze=False)
+    # constrained layout keeps each panel's colour bar, labels and title off its neighbours
+    fig, axes = plt.subplots(rows, cols, figsize=(5.6 * cols, 4.5 * rows), squeeze=False, layout="constrained")
     lo, hi = _bounds(pca, frames_by_label)
     for ax, g in zip(axes.flat, names):
         _scatter(ax, pca, frames_by_label, alpha=0.25)
@@ -87,7 +88,7 @@ def plot_vector_fields(models: dict[str, GestureModel], pca: PCA, frames_by_labe
         shrink = max(norm.max() / (3 * (hi[0] - lo[0]) / (grid - 1)), 1e-12)
         q = ax.quiver(pts[:, 0], pts[:, 1], arrows[:, 0], arrows[:, 1], norm, angles="xy", scale_units="xy",
                       scale=shrink, cmap="viridis", width=0.0022, alpha=0.9)
-        fig.colorbar(q, ax=ax, fraction=0.046, pad=0.02).set_label("true step length (PC units)", fontsize=7)
+        fig.colorbar(q, ax=ax, fraction=0.046, pad=0.02).set_label("true step length (PC units)", fontsize=8)
         ax.text(0.01, 0.01, f"arrows x{1 / shrink:.2g}", transform=ax.transAxes, fontsize=7)
         ax.set_title(f"vector field: {g}")
         ax.set_xlim(lo[0], hi[0])
