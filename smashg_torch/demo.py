@@ -19,8 +19,7 @@ from pathlib import Path
 from .cli import ArgumentParser, check_writable, fail, user_errors
 from .errors import SmashgError
 
-# the pipeline (torch, scikit-learn, matplotlib: seconds to import) is imported once the command
-# line has been read
+# the pipeline (torch, scikit-learn, matplotlib) is imported after parsing: --help answers at once
 
 
 def parse_args(argv=None):

@@ -153,6 +153,16 @@ def default_model_checks(dataset, spec, train_idx, test_idx, out: Path, seed: in
     return result
 
 
+def warm_viewer(out: Path) -> None:
+    """Fit and cache (beside the clips) the meshes of the two clips ``python -m smashg_torch.view
+    OUT`` opens with, so that its page shows a hand at once: a second or so here."""
+    from .viewer import Meshes, build_catalog
+
+    meshes = Meshes(log=lambda line: None)
+    for entry in build_catalog([out]).first_pair():
+        meshes.mesh(entry)
+
+
 def _stage(bar, text):
     bar.set_description(text)
     bar.update(1)
@@ -256,6 +266,8 @@ def _run(out: Path, data, holdout, n_synth, steps, sigma, alpha, gamma, seed, re
     }
     write_json(out / "metrics.json", metrics)
     atomic_write(out / "summary.md", lambda tmp: Path(tmp).write_text(summary_markdown(metrics, figures, out)))
+    if spec:
+        warm_viewer(out)
     _stage(bar, f"done in {wall:.1f} s")
     return metrics, figures
 

@@ -100,7 +100,22 @@ class Meshes:
                 self._model = load_hand_model(self.hand, mano_dir=self.mano_dir)
             return self._model
 
-    def faces(self) -> bytes:
+    def faces(self, entries=()) -> bytes:
+        """The faces payload: from the first valid cache file among ``entries`` when there is one
+        (the hand model, and torch with it, need not load for a page whose meshes are cached),
+        else from the hand model."""
+        for entry in list(entries)[:8]:
+            path = self.cache_path(entry)
+            if not path.is_file():
+                continue
+            try:
+                arrays = read_npz(path, "viewer cache")
+            except SmashgError:
+                continue
+            v, f = arrays.get("vertices"), arrays.get("faces")
+            if (f is not None and v is not None and str(arrays.get("hand", "")) == self.hand and v.ndim == 3 and f.ndim == 2
+                    and f.shape[1] == 3 and f.dtype.kind in "iu" and len(f) and 0 <= f.min() and f.max() < v.shape[1]):
+                return encode_faces(f, int(v.shape[1]))
         model = self.model()
         return encode_faces(np.asarray(model.faces), int(model.v_template.shape[0]))
 
@@ -176,8 +191,9 @@ class Meshes:
         if self.write_cache:
             path = self.cache_path(entry)
             try:
+                faces = np.asarray(self.model().faces, dtype=np.int32)
                 atomic_write(path, lambda tmp: np.savez(tmp, vertices=vertices, stamp=self._stamp(entry),
-                                                        hand=np.array(self.hand)))
+                                                        hand=np.array(self.hand), faces=faces))
             except OSError as exc:
                 self.log(f"note: cannot cache the mesh of {entry.clip.name} beside it ({exc.strerror or exc}); kept in memory")
         return vertices

@@ -139,7 +139,7 @@ class ViewerServer(ThreadingHTTPServer):
 
     def faces(self) -> bytes:
         if self._faces is None:
-            self._faces = self.meshes.faces()
+            self._faces = self.meshes.faces(self.catalog.first_pair())
         return self._faces
 
 

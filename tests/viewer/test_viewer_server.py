@@ -289,3 +289,15 @@ def test_a_clip_longer_than_the_viewer_shows_is_skipped_with_a_warning(tmp_path)
     cat = build_catalog([tmp_path])
     assert [e.clip.name for e in cat.entries] == ["short"]
     assert any("long" in w and f"{MAX_FRAMES + 1} frames" in w for w in cat.warnings), cat.warnings
+
+
+def test_faces_come_from_a_cache_file_without_loading_the_hand_model(served):
+    """A page whose meshes are cached shows a hand without torch or the hand model loading: the
+    faces travel in the cache file too, and are the model's own."""
+    folder, cat, srv = served
+    entry = next(e for e in cat.entries if e.kind == "real" and e.label == "scissors")
+    fitted = Meshes()
+    fitted.mesh(entry)  # writes the cache, faces included
+    fresh = Meshes()
+    assert fresh.faces([entry]) == fitted.faces()
+    assert fresh._model is None, "the hand model was loaded for faces a cache file holds"
