@@ -1,5 +1,5 @@
 # The built-in synthetic gestures (made on first use). Point path at your own dataset
-# folder (see README, "Dataset format") to train on it; set generate: false then.
+# folder (see docs/dataset-format.md) to train on it; set generate: false then.
 path: data/builtin
 generate: true          # make the built-in data at `path` if it is absent
 n_clips: 9              # clips per gesture when generating

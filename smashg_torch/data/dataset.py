@@ -19,7 +19,7 @@ Each clip ``.npz`` holds
   (``left`` | ``right`` | ``unknown``) and ``provenance`` (free-form dict);
 - optional extra arrays with a leading ``T`` axis (``features``, ``image_keypoints``, ...).
 
-See the README for the full description.
+See docs/dataset-format.md for the full description.
 """
 from __future__ import annotations
 
