@@ -14,9 +14,10 @@ same arrays as a JSON list of floats rounded to 5 decimals, as a naive page woul
 
 ``--page FOLDER`` instead opens the page on FOLDER (e.g. the demo's output; copied to a temporary
 folder) in headless Chromium at 1280x800 and times, from the moment the page is asked for: the
-first hand on screen (view A or B, whichever comes first), both hands, and both planes; once
-cold (no mesh cache: the IK runs) and once warm (a new page on the same server: the caches and
-the planes made). Needs Chromium and Playwright, as the browser tests do.
+first hand on screen (view A or B, whichever comes first), both hands, and both planes: a new
+viewer with the folder as it is (the demo caches the meshes of the first two clips) and the page
+opened at once; the same without any mesh cache (the IK runs), opened at once and 8 s after the
+viewer started (its warm-up done); and a second page on that viewer. Needs Chromium and Playwright, as the browser tests do.
 """
 from __future__ import annotations
 
@@ -65,15 +66,16 @@ def page_rows(folder: Path, chromium: str = "/usr/bin/chromium") -> None:
     rows = []
     with sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=chromium, args=flags)
-        for delay in (0.0, 8.0):
+        for delay, keep_cache in ((0.0, True), (0.0, False), (8.0, False)):
             with tempfile.TemporaryDirectory() as tmp:
                 served = Path(tmp) / folder.name
-                shutil.copytree(folder, served, ignore=shutil.ignore_patterns(".*.viewer.npz"))  # no mesh cache
+                shutil.copytree(folder, served, ignore=None if keep_cache else shutil.ignore_patterns(".*.viewer.npz"))
                 cat = build_catalog([served])
                 with ViewerThread(cat, port=0) as srv:
                     time.sleep(delay)
                     when = "at once" if not delay else f"{delay:g} s after it started"
-                    rows.append((f"a new viewer, no mesh cache; page opened {when}", *open_page(browser, srv.url)))
+                    cache = "the folder's mesh caches (the demo writes those of the first two clips)" if keep_cache else "no mesh cache"
+                    rows.append((f"a new viewer, {cache}; page opened {when}", *open_page(browser, srv.url)))
                     if delay:
                         rows.append(("the same viewer, a second page", *open_page(browser, srv.url)))
         browser.close()
