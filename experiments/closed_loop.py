@@ -46,7 +46,7 @@ def main(argv=None) -> int:
     from smashg_torch import GESTURES
     from smashg_torch.analysis.live import LiveSettings, load_gesture_models, run_live
     from smashg_torch.data.camera import HELD_OUT, VIDEO_SIZE, appearance_for, builtin_clip, render_video
-    from smashg_torch.pose.extract import make_backend
+    from smashg_torch.pose.backend import make_backend
     from smashg_torch.rendering.mesh import MeshRenderer
 
     t0 = time.perf_counter()

@@ -66,7 +66,7 @@ def parse_args(argv=None):
 def run(args):
     from .analysis.live import load_gesture_models, run_live, update_line
     from .pose.adapter import load_adapter
-    from .pose.extract import make_backend
+    from .pose.backend import make_backend
     from .pose.stream import open_source
     from .pose.wire import resolve_token
 

@@ -280,7 +280,7 @@ def run_roundtrip(clips: list[Clip], models: dict[str, GestureModel], out, *, ba
     (to score another set of models without rendering again). ``adapter``: a
     :class:`~smashg_torch.pose.adapter.SkeletonAdapter` the recovered keypoints go through
     first, in batch and live (the keypoint error is then the adapted keypoints')."""
-    from ..pose.extract import make_backend
+    from ..pose.backend import make_backend
 
     if rendered is None:
         rendered = render_and_extract(clips, out, background=background, size=size, fill=fill, threads=threads,

@@ -381,7 +381,7 @@ def render_video(clip: Clip, appearance: Appearance, path, *, renderer=None, for
 
 def make_estimator(threads: int = 1):
     """The shipped pose models as extract runs them (MediaPipe, tracking, CPU, ``threads``)."""
-    from ..pose.extract import make_backend
+    from ..pose.backend import make_backend
 
     return make_backend("mediapipe", tracking=True, threads=threads)
 

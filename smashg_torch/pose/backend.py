@@ -29,6 +29,7 @@ the edge::
 from __future__ import annotations
 
 import importlib
+import inspect
 from typing import Callable, Protocol, runtime_checkable
 
 import numpy as np
@@ -76,3 +77,40 @@ def create_backend(name: str, **kwargs) -> PoseBackend:
     if name not in BACKEND_REGISTRY:
         raise ConfigError(f"unknown pose backend {name!r}; available: {', '.join(available_backends())}")
     return BACKEND_REGISTRY[name](**kwargs)
+
+
+def _accepts(factory, name: str) -> bool:
+    """Does ``factory`` name a parameter ``name`` (a ``**kwargs`` alone does not count: such a
+    factory is given only the settings it names)?"""
+    try:
+        params = inspect.signature(factory).parameters
+    except (TypeError, ValueError):
+        return False
+    return name in params and params[name].kind in (inspect.Parameter.POSITIONAL_OR_KEYWORD, inspect.Parameter.KEYWORD_ONLY)
+
+
+def make_backend(name: str, *, tracking: bool = True, device: str = "cpu", threads: int | None = None,
+                 server: str | None = None, token: str | None = None, timeout: float = 60.0, **options) -> PoseBackend:
+    """The backend ``name`` with the settings of ``extract`` and ``live`` (``--device``,
+    ``--threads``, ``--server``, ``--token``, tracking), each passed only to a backend that takes
+    it -- ``device`` as onnxruntime ``providers``, ``threads`` as ``num_threads`` -- so that a
+    backend registered with fewer options (the worked example above) is built the same way.
+    ``options`` go to the backend as they are."""
+    if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
+        raise ConfigError(f"--threads must be an integer >= 1, got {threads!r}")
+    if name == "remote" and not server:
+        raise ConfigError("--backend remote needs --server HOST:PORT")
+    if name != "remote" and server:
+        raise ConfigError(f"--server is only for --backend remote (got --backend {name})")
+    if name not in BACKEND_REGISTRY and name in BUILTIN_BACKENDS:
+        importlib.import_module(BUILTIN_BACKENDS[name])
+    if name not in BACKEND_REGISTRY:
+        raise ConfigError(f"unknown pose backend {name!r}; available: {', '.join(available_backends())}")
+    factory = BACKEND_REGISTRY[name]
+    offered = {"tracking": tracking, "server": server, "token": token, "timeout": timeout, "num_threads": threads}
+    if _accepts(factory, "providers"):
+        from .estimator import providers_for
+
+        offered["providers"] = providers_for(device)
+    kwargs = {k: v for k, v in offered.items() if _accepts(factory, k)}
+    return factory(**kwargs, **options)

@@ -335,10 +335,11 @@ def _overlap(a: HandRect, b: HandRect) -> float:
 
 
 @register_backend("mediapipe")
-def _mediapipe_full(**kwargs) -> MediaPipeHands:
-    return MediaPipeHands(kwargs.pop("landmark_model", "full"), **kwargs)
+def _mediapipe_full(landmark_model: str = "full", *, providers=None, tracking: bool = False, num_threads: int | None = None,
+                    **options) -> MediaPipeHands:
+    return MediaPipeHands(landmark_model, providers=providers, tracking=tracking, num_threads=num_threads, **options)
 
 
 @register_backend("mediapipe-lite")
-def _mediapipe_lite(**kwargs) -> MediaPipeHands:
-    return MediaPipeHands("lite", **kwargs)
+def _mediapipe_lite(*, providers=None, tracking: bool = False, num_threads: int | None = None, **options) -> MediaPipeHands:
+    return MediaPipeHands("lite", providers=providers, tracking=tracking, num_threads=num_threads, **options)

@@ -79,8 +79,7 @@ from ..errors import ConfigError, SmashgError
 from ..fileio import staged_folder
 from ..layout import NUM_KEYPOINTS
 from . import remote as _remote  # noqa: F401  (registers the 'remote' backend)
-from .backend import available_backends, create_backend
-from .estimator import providers_for
+from .backend import available_backends, make_backend
 from .filters import DEFAULT_BETA, DEFAULT_D_CUTOFF, DEFAULT_MIN_CUTOFF, filter_keypoints, runs
 from .result import HandResult, mirror_landmarks, physical_handedness
 
@@ -430,23 +429,6 @@ def extract_source(source: Source, backend, options: ExtractOptions, progress: b
     finally:
         bar.close()
     return build_clips(source, results, indices, stream.source_fps, options, provenance)
-
-
-def make_backend(name: str, *, tracking: bool = True, device: str = "cpu", threads: int | None = None,
-                 server: str | None = None, token: str | None = None, timeout: float = 60.0):
-    """The pose backend ``name`` with extract's settings."""
-    if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
-        raise ConfigError(f"--threads must be an integer >= 1, got {threads!r}")
-    if name == "remote":
-        if not server:
-            raise ConfigError("--backend remote needs --server HOST:PORT")
-        return create_backend("remote", server=server, token=token, tracking=tracking, timeout=timeout)
-    if server:
-        raise ConfigError(f"--server is only for --backend remote (got --backend {name})")
-    kwargs = {"tracking": tracking}
-    if name in ("mediapipe", "mediapipe-lite"):
-        kwargs.update(providers=providers_for(device), num_threads=threads)
-    return create_backend(name, **kwargs)
 
 
 def _unique_names(clips: list[Clip]) -> None:

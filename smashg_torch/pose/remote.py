@@ -312,6 +312,4 @@ class RemoteHands:
             pass
 
 
-@register_backend("remote")
-def _remote(**kwargs) -> RemoteHands:
-    return RemoteHands(**kwargs)
+register_backend("remote")(RemoteHands)

@@ -309,3 +309,37 @@ def test_tile_search_finds_a_hand_too_small_for_the_whole_frame(photo, full):
     assert np.abs(found[-1].image_landmarks[:, :2] - expected).mean() < 2.0
     with pytest.raises(ConfigError, match="tile_search"):
         MediaPipeHands("full", providers=["CPUExecutionProvider"], tile_search=-1)
+
+
+def test_make_backend_passes_a_backend_only_the_settings_it_takes():
+    """A backend registered as backend.py's worked example registers one (``model_path``,
+    ``providers``; no ``tracking`` or ``num_threads``) is built by the settings extract and live
+    pass, without a TypeError; one that names ``tracking`` gets it."""
+    from smashg_torch.pose.backend import BACKEND_REGISTRY, make_backend
+
+    made = {}
+
+    @register_backend("example-test")
+    class ExampleBackend:
+        def __init__(self, model_path="hand3d.onnx", providers=None):
+            made["example"] = (model_path, providers)
+
+        def estimate(self, frame_bgr):
+            return None
+
+    @register_backend("tracking-test")
+    class TrackingBackend:
+        def __init__(self, *, tracking=False, num_threads=None):
+            made["tracking"] = (tracking, num_threads)
+
+        def estimate(self, frame_bgr):
+            return None
+
+    try:
+        make_backend("example-test", tracking=True, device="cpu", threads=2, model_path="zb.onnx")
+        assert made["example"][0] == "zb.onnx" and made["example"][1]  # onnxruntime providers for the cpu
+        make_backend("tracking-test", tracking=True, threads=3)
+        assert made["tracking"] == (True, 3)
+    finally:
+        BACKEND_REGISTRY.pop("example-test", None)
+        BACKEND_REGISTRY.pop("tracking-test", None)
