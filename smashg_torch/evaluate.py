@@ -21,7 +21,7 @@ import hydra
 from omegaconf import DictConfig
 
 from .cli import run_command, user_errors
-from .config import precheck
+from .config import answered_help, precheck
 
 
 def run(cfg: DictConfig, echo: bool = True) -> dict:
@@ -45,6 +45,8 @@ def _hydra_main(cfg: DictConfig) -> None:
 
 def main(argv: list[str] | None = None) -> None:
     argv = sys.argv[1:] if argv is None else list(argv)
+    if answered_help("evaluate", argv):
+        return
     # Hydra reports a config it cannot compose (model=nonexistent) in many lines with exit 1;
     # compose first, so that such input is one 'error:' line and exit 2 like every other.
     precheck("evaluate", argv)

@@ -18,7 +18,7 @@ import hydra
 from omegaconf import DictConfig
 
 from .cli import run_command, user_errors
-from .config import compose, precheck
+from .config import answered_help, compose, precheck
 
 # the training code (torch, Lightning, scikit-learn: seconds to import) is imported once the
 # command line has been read, so that --help answers at once
@@ -47,6 +47,8 @@ def _hydra_main(cfg: DictConfig) -> None:
 
 def main(argv: list[str] | None = None) -> None:
     argv = sys.argv[1:] if argv is None else list(argv)
+    if answered_help("train", argv):
+        return
     precheck("train", argv)
     if not any(a.startswith("-") for a in argv):
         from .dynamics.checkpoints import preflight

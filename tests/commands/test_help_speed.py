@@ -31,3 +31,24 @@ def test_help_imports_nothing_heavy(name):
     assert "usage" in out or f"python -m smashg_torch.{name} [" in out or "powered by hydra" in out, r.stdout[:300]
     heavy = r.stdout.rsplit("HEAVY:", 1)[1].strip()
     assert heavy == "", f"python -m smashg_torch.{name} --help imports {heavy}"
+
+
+@pytest.mark.parametrize("name", ["train", "evaluate"])
+def test_the_fast_hydra_help_is_hydras_own(name):
+    """train and evaluate answer --help themselves (one compose instead of Hydra's two): the text
+    is the one Hydra's own --help prints."""
+    probe = f"""
+import runpy, sys
+import smashg_torch.config as config
+config.answered_help = lambda name, argv: False  # Hydra's own --help
+sys.argv = ["smashg_torch.{name}", "--help"]
+try:
+    runpy.run_module("smashg_torch.{name}", run_name="__main__")
+except SystemExit:
+    pass
+"""
+    hydra = subprocess.run([sys.executable, "-c", probe], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    ours = subprocess.run([sys.executable, "-m", f"smashg_torch.{name}", "--help"], cwd=ROOT, capture_output=True, text=True,
+                          timeout=120)
+    assert hydra.returncode == 0 and ours.returncode == 0, hydra.stderr + ours.stderr
+    assert "== Config ==" in ours.stdout and ours.stdout == hydra.stdout
