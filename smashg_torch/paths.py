@@ -41,12 +41,3 @@ def resolve_inside(path: str | os.PathLike, root: str | os.PathLike, what: str,
     if target == base or not target.is_relative_to(base):
         raise error(f"{what} points outside {root}: {path}")
     return target
-
-
-def checkpoint_folder(checkpoint_dir: str | os.PathLike, gesture: str, model: str) -> Path:
-    """``<checkpoint_dir>/<gesture>/<model>``, both names checked, and checked to stay inside ``checkpoint_dir``."""
-    check_name(gesture, "gesture label", "checkpoint folder", SmashgError)
-    check_name(model, "model name", "checkpoint folder", SmashgError)
-    folder = Path(checkpoint_dir) / gesture / model
-    resolve_inside(folder, checkpoint_dir, f"checkpoint folder for {gesture!r}", SmashgError)
-    return folder

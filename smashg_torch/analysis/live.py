@@ -268,25 +268,11 @@ class LiveRecogniser:
 
 # --- models ---------------------------------------------------------------------------------
 def load_gesture_models(folder, model: str = DEFAULT_MODEL) -> dict[str, GestureModel]:
-    """Every ``<folder>/<gesture>/<model>/`` checkpoint, by gesture (a clear error if none)."""
-    from ..dynamics.base import load_model
+    """Every ``<folder>/<gesture>/<model>/`` checkpoint, by gesture (a clear error if fewer than
+    two: :func:`smashg_torch.dynamics.store.load_all`)."""
+    from ..dynamics.store import load_all
 
-    from ..dynamics.shipped import SHIPPED_DIR, is_user_dir, say, shipped_gestures
-
-    root = Path(folder)
-    if is_user_dir(root) and not any(  # the default folder, with none of the user's own
-            (p / model / "model.json").is_file() for p in (root.iterdir() if root.is_dir() else ())) \
-            and len(shipped_gestures(model)) >= 2:
-        gestures = shipped_gestures(model)
-        say(model, gestures)
-        return {g: load_model(SHIPPED_DIR / g / model) for g in gestures}
-    if not root.is_dir():
-        raise SmashgError(f"{root}: no such folder of checkpoints (train models first: python -m smashg_torch.train model={model})")
-    found = sorted(p for p in root.iterdir() if (p / model / "model.json").is_file() and p.name != "all")
-    if len(found) < 2:
-        raise SmashgError(f"{root}: {len(found)} {model} model(s) found, need one per gesture (at least 2); "
-                          f"train them first: python -m smashg_torch.train model={model}")
-    return {p.name: load_model(p / model) for p in found}
+    return load_all(folder, model)
 
 
 # --- the live loop --------------------------------------------------------------------------

@@ -84,7 +84,7 @@ def train_gestures(cfg: DictConfig, progress: Callable[[str], None] | None = Non
     from ..analysis.evaluation import clip_metrics
     from ..data.builtin import open_dataset
     from ..features import split_holdout
-    from ..paths import checkpoint_folder
+    from .store import folder as checkpoint_folder
     from .fitting import fit_models
 
     preflight(cfg)

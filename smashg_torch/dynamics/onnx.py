@@ -449,28 +449,8 @@ def check_out_file(out: Path) -> None:
 
 
 def find_checkpoint(checkpoints, gesture: str, model: str = DEFAULT_MODEL) -> Path:
-    """The checkpoint folder ``<checkpoints>/<label>/<model>/`` of ``gesture``, the label spelled as
-    the checkpoint folder spells it (exact, else an unambiguous friendly spelling); a clear error,
-    naming the ``train`` command to run, where there is none."""
-    from ..labels import matching_labels
-    from .base import BUILTIN_MODELS, MODEL_REGISTRY
+    """The checkpoint folder of ``gesture`` (:func:`smashg_torch.dynamics.store.find`)."""
+    from .store import find
 
-    root = Path(checkpoints)
-    trained = sorted(p.name for p in root.iterdir() if (p / model / "model.json").is_file()) if root.is_dir() else []
-    hits = matching_labels(gesture, trained)
-    if len(hits) > 1:
-        raise SmashgError(f"gesture {gesture!r} is ambiguous: it matches {', '.join(hits)} in {root}; give the exact label")
-    label = hits[0] if hits else str(gesture).strip()
-    folder = root / label / model
-    if not (folder / "model.json").is_file() or not (folder / "model.npz").is_file():
-        from .shipped import fallback_folder, say
+    return find(checkpoints, gesture, model)
 
-        shipped = fallback_folder(root, label, model)
-        if shipped is not None:  # the default folder holds none of the user's own: the shipped one
-            say(model, [label])
-            return shipped
-        known = sorted(set(BUILTIN_MODELS) | set(MODEL_REGISTRY))
-        hint = "" if model in known else f" (models: {', '.join(known)})"
-        raise SmashgError(f"no {model} model for gesture {label!r}{hint}: {folder}/model.json not found; "
-                          f"train one first: python -m smashg_torch.train gesture={label} model={model}")
-    return folder

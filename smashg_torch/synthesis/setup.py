@@ -19,7 +19,7 @@ import numpy as np
 
 from .. import DEFAULT_MODEL
 from ..data.builtin import PACKAGE_CAMERA, open_dataset
-from ..dynamics.shipped import USER_DIR, fallback_folder, say as say_shipped
+from ..dynamics.store import find as find_checkpoint, trained as trained_labels
 from ..data.dataset import Clip, Dataset
 from ..dynamics import SOLVERS, GestureModel, load_model, model_class
 from ..errors import ConfigError, SmashgError
@@ -194,14 +194,9 @@ def load_setup(gesture: str, model_name: str, checkpoints: str, data: str, datas
     pool = dataset.clips if g == ALL else dataset.by_label(g)
     if not pool:
         raise SmashgError(f"{path} has no clip of gesture {g!r} to start from")
-    folder = Path(checkpoints) / g / model_name
-    if not (folder / "model.json").is_file():
-        shipped = fallback_folder(checkpoints, g, model_name)
-        if shipped is None:
-            raise SmashgError(f"no trained {model_name!r} model for gesture {g!r} in {folder}; "
-                              f"train it first: {train_command(g, model_name, checkpoints, data)}")
-        folder = shipped
-        say_shipped(model_name, [g])
+    folder = find_checkpoint(checkpoints, g, model_name, need_arrays=False, missing=lambda label, path: (
+        f"no trained {model_name!r} model for gesture {label!r} in {path}; "
+        f"train it first: {train_command(label, model_name, checkpoints, data)}"))
     model = load_model(folder)
     if model.dynamics.name != model_name:
         raise SmashgError(f"{folder} holds a {model.dynamics.name!r} model, not {model_name!r}")
@@ -239,7 +234,7 @@ def resolve_gesture_list(text: str, dataset: Dataset, where: str, model: str, ch
     for item in items:
         if is_all(item):
             out += list(dataset.labels)
-            if (Path(checkpoints) / ALL / model / "model.json").is_file():
+            if ALL in trained_labels(checkpoints, model):
                 out.append(ALL)
         else:
             out.append(resolve_label(item, dataset.labels, where))

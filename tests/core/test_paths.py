@@ -11,7 +11,8 @@ import pytest
 from smashg_torch.dynamics.checkpoints import train_gestures
 from smashg_torch.data import Clip, Dataset, load_dataset, save_clip, save_dataset
 from smashg_torch.errors import DatasetError, SmashgError
-from smashg_torch.paths import check_name, checkpoint_folder, is_safe_name, resolve_inside
+from smashg_torch.dynamics.store import folder as checkpoint_folder
+from smashg_torch.paths import check_name, is_safe_name, resolve_inside
 
 from conftest import run_main
 
