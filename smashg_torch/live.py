@@ -25,12 +25,13 @@ import argparse
 from . import DEFAULT_MODEL
 from .analysis.live_settings import LiveSettings
 from .cli import ArgumentParser, user_errors
+from .pose.backend import available_backends
 
 # the recogniser and the pose network (torch, onnxruntime: seconds to import) are imported once the
 # command line has been read, so that --help answers at once
 
-BACKENDS = {"onnx": "mediapipe", "onnx-lite": "mediapipe-lite", "mediapipe": "mediapipe", "mediapipe-lite": "mediapipe-lite",
-            "remote": "remote"}
+#: live's own names for the shipped network; every registered backend is accepted by its name too
+ALIASES = {"onnx": "mediapipe", "onnx-lite": "mediapipe-lite"}
 
 
 def parse_args(argv=None):
@@ -38,7 +39,7 @@ def parse_args(argv=None):
     p = ArgumentParser(prog="python -m smashg_torch.live", description=__doc__.split("(How the recogniser")[0],
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--source", required=True, help="a video file, or a camera index (0, 1, ...)")
-    p.add_argument("--backend", default="onnx", choices=sorted(BACKENDS),
+    p.add_argument("--backend", default="onnx", choices=sorted(set(ALIASES) | set(available_backends())),
                    help="pose backend: onnx (the shipped MediaPipe models; onnx-lite the small one) or remote (default: onnx)")
     p.add_argument("--server", default=None, help="HOST:PORT of a 'python -m smashg_torch.serve' server (--backend remote)")
     p.add_argument("--token-file", default=None,
@@ -75,7 +76,7 @@ def run(args):
     adapter = load_adapter(args.adapter) if args.adapter else None
     settings = LiveSettings(window=args.window, confidence=args.confidence, hold=args.hold, onset_mm=args.onset_mm,
                             model_fps=next(iter(models.values())).info.get("fps", 15.0) or 15.0).check()
-    estimator = make_backend(BACKENDS[args.backend], tracking=True, device=args.device, threads=args.threads,
+    estimator = make_backend(ALIASES.get(args.backend, args.backend), tracking=True, device=args.device, threads=args.threads,
                              server=args.server, token=resolve_token(args.token, args.token_file))
 
     def log(update, latency, pose_ms):
