@@ -13,7 +13,10 @@ import os
 from pathlib import Path
 
 from ..errors import SmashgError
+from ..labels import matching_labels
 from ..paths import check_name, resolve_inside
+from .base import BUILTIN_MODELS, MODEL_REGISTRY, load_model
+from .shipped import SHIPPED_DIR, fallback_folder, is_user_dir, say, shipped_gestures
 
 
 def folder(checkpoints: str | os.PathLike, gesture: str, model: str) -> Path:
@@ -42,9 +45,6 @@ def find(checkpoints: str | os.PathLike, gesture: str, model: str, missing=None,
     user's own; else a clear error: ``missing(label, path)`` when given (the caller's wording),
     or one naming the train command. ``need_arrays=False``: a folder with its ``model.json``
     counts, so that loading it says what is wrong with the rest."""
-    from ..labels import matching_labels
-    from .shipped import fallback_folder, say
-
     root = Path(checkpoints)
     hits = matching_labels(gesture, trained(root, model))
     if len(hits) > 1:
@@ -59,8 +59,6 @@ def find(checkpoints: str | os.PathLike, gesture: str, model: str, missing=None,
         return shipped
     if missing is not None:
         raise SmashgError(missing(label, path))
-    from .base import BUILTIN_MODELS, MODEL_REGISTRY
-
     known = sorted(set(BUILTIN_MODELS) | set(MODEL_REGISTRY))
     hint = "" if model in known else f" (models: {', '.join(known)})"
     raise SmashgError(f"no {model} model for gesture {label!r}{hint}: {path}/model.json not found; "
@@ -71,9 +69,6 @@ def load_all(checkpoints: str | os.PathLike, model: str, least: int = 2) -> dict
     """Every ``<checkpoints>/<gesture>/<model>/`` checkpoint but the pooled "all", loaded, by
     gesture (at least ``least`` of them); the shipped set where the default folder holds none of
     the user's own."""
-    from .base import load_model
-    from .shipped import SHIPPED_DIR, is_user_dir, say, shipped_gestures
-
     root = Path(checkpoints)
     if is_user_dir(root) and not trained(root, model) and len(shipped_gestures(model)) >= least:
         gestures = shipped_gestures(model)

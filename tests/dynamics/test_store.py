@@ -47,7 +47,7 @@ def test_a_folder_without_its_arrays_is_a_checkpoint_only_when_asked(tmp_path):
 
 def test_load_all_needs_two_gestures_and_skips_the_pooled_model(tmp_path, monkeypatch):
     loaded = []
-    monkeypatch.setattr("smashg_torch.dynamics.base.load_model", lambda folder: loaded.append(folder) or folder.parent.name)
+    monkeypatch.setattr("smashg_torch.dynamics.store.load_model", lambda folder: loaded.append(folder) or folder.parent.name)
     fake_checkpoint(tmp_path, "ok")
     with pytest.raises(SmashgError, match="1 krr model.s. found, need one per gesture"):
         store.load_all(tmp_path, "krr")
