@@ -644,9 +644,10 @@ class PoseServer:
         self._in_flight += 1
         self.stats["peak_in_flight"] = max(self.stats["peak_in_flight"], self._in_flight)
         try:
-            frame = payload
-            if self.decode_work(payload) > IN_THREAD_WORK:  # off the workers, with a deadline
-                frame = await loop.run_in_executor(self._isolated_pool, self.decode_isolated, payload, conn)
+            frame, header = payload, self.check_size(payload)  # the header is walked once, here
+            scans = payload.count(b"\xff\xda") if header[0] == "jpeg" else 1
+            if decode_work(*header, scans) > IN_THREAD_WORK:  # off the workers, with a deadline
+                frame = await loop.run_in_executor(self._isolated_pool, self.decode_isolated, payload, conn, header)
             del payload
             if flags & (FLAG_TRACK | FLAG_RESET):
                 async with conn.track_lock:  # FIFO: TRACK frames run in the order they arrived
@@ -655,9 +656,9 @@ class PoseServer:
                     if flags & FLAG_RESET:
                         conn.track.rect = None
                     state = conn.track if flags & FLAG_TRACK else None
-                    body = await loop.run_in_executor(self._pool, self._work, frame, state, conn)
+                    body = await loop.run_in_executor(self._pool, self._work, frame, state, conn, header)
             else:
-                body = await loop.run_in_executor(self._pool, self._work, frame, None, conn)
+                body = await loop.run_in_executor(self._pool, self._work, frame, None, conn, header)
             del frame
             if body is None:
                 return  # the client went away before its frame was worked on
@@ -696,15 +697,6 @@ class PoseServer:
                            f"at most {self.max_pixels} pixels)")
         return fmt, width, height
 
-    def decode_work(self, payload: bytes) -> int:
-        """Pixels x scans to decode (:func:`.decoder.decode_work`); 0 for a frame refused by its header
-        (the worker answers it)."""
-        try:
-            fmt, width, height = self.check_size(payload)
-        except BadImage:
-            return 0
-        return decode_work(fmt, width, height, payload.count(b"\xff\xda") if fmt == "jpeg" else 1)
-
     def _checked(self, image: np.ndarray | None, fmt: str, width: int, height: int) -> np.ndarray:
         if image is None:
             raise BadImage(f"cannot decode the {fmt} image")
@@ -712,14 +704,16 @@ class PoseServer:
             raise BadImage(f"the {fmt} image decodes to {image.shape[1]}x{image.shape[0]}, not the {width}x{height} of its header")
         return image
 
-    def decode(self, payload: bytes) -> np.ndarray:
-        fmt, width, height = self.check_size(payload)
+    def decode(self, payload: bytes, header: tuple[str, int, int] | None = None) -> np.ndarray:
+        """The decoded frame (``header``: :meth:`check_size`'s answer, when already known)."""
+        fmt, width, height = header or self.check_size(payload)
         return self._checked(cv2.imdecode(np.frombuffer(payload, np.uint8), cv2.IMREAD_COLOR), fmt, width, height)
 
-    def decode_isolated(self, payload: bytes, conn: "_Connection | None" = None) -> np.ndarray:
+    def decode_isolated(self, payload: bytes, conn: "_Connection | None" = None,
+                        header: tuple[str, int, int] | None = None) -> np.ndarray:
         """:meth:`decode` in the child process: BadImage past ``decode_timeout`` seconds,
         DecodeCancelled as soon as ``conn`` is gone."""
-        fmt, width, height = self.check_size(payload)
+        fmt, width, height = header or self.check_size(payload)
         try:
             image = self._isolated.decode(payload, self.decode_timeout, cancelled=lambda: conn is not None and conn.gone)
         except DecodeTimeout:
@@ -727,7 +721,8 @@ class PoseServer:
                            f"(--decode-timeout); stopped") from None
         return self._checked(image, fmt, width, height)
 
-    def _work(self, frame: bytes | np.ndarray, state: TrackState | None, conn: "_Connection | None" = None) -> bytes | None:
+    def _work(self, frame: bytes | np.ndarray, state: TrackState | None, conn: "_Connection | None" = None,
+              header: tuple[str, int, int] | None = None) -> bytes | None:
         """The RESULT body for one frame (its bytes, or the image decoded already), or None when
         ``conn`` has gone by the time a worker takes it up."""
         from .estimator import ImageInputError
@@ -735,7 +730,7 @@ class PoseServer:
         t0 = time.perf_counter()
         if conn is not None and conn.gone:
             return None
-        image = frame if isinstance(frame, np.ndarray) else self.decode(frame)
+        image = frame if isinstance(frame, np.ndarray) else self.decode(frame, header)
         del frame
         if conn is not None and conn.gone:
             return None
