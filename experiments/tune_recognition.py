@@ -1,21 +1,22 @@
-"""Nested choice of eflow's likelihood horizon h on the built-in camera data, and its score.
+"""Nested choice of eflow's likelihood horizon h and covariance share on the built-in camera data, and its score.
 
-    python experiments/tune_recognition.py                    (h from 1, 3, 5, 8; 2 processes)
-    python experiments/tune_recognition.py --horizons 1,5 --jobs 1 --data data/builtin
+    python experiments/tune_recognition.py          (h from 1, 3, 5, 8; share from 0, 0.25, 0.5, 0.75, 1; 2 processes)
+    python experiments/tune_recognition.py --horizons 1,5 --shares 0,1 --jobs 1 --data data/builtin
 
 eflow recognises a clip by the density of ``z[t + h]`` given ``z[t]`` (the exact ``h``-frame
 prediction, the full shrunk covariance of its training residuals:
-``EFlowDynamics.fit_likelihood``). This script picks ``h`` honestly: leave-one-clip-out
+``EFlowDynamics.fit_likelihood``), each covariance pulled by ``share`` towards the mean of the
+competing models' (``recognition.shared_likelihoods``). This script picks the pair (h, share) honestly: leave-one-clip-out
 (``assign_folds``: fold ``a`` holds one clip of every gesture), and inside every outer fold
-``a`` an inner leave-one-clip-out over the other folds ``b`` picks the ``h`` that recognises
-most inner held-out clips (ties: the smaller h); the outer clips of fold ``a`` are then scored
-with that ``h`` only. The models of (outer a, inner b) are fitted on the folds other than a and
+``a`` an inner leave-one-clip-out over the other folds ``b`` picks the pair that recognises
+most inner held-out clips (ties: the smaller h, then the smaller share); the outer clips of fold
+``a`` are then scored with that pair only. The models of (outer a, inner b) are fitted on the folds other than a and
 b -- those of (outer b, inner a) too, so each pair is fitted once. Every model is the default
-eflow (``fit_models``, the default trainer), the horizon only changes the likelihood.
+eflow (``fit_models``, the default trainer); the pair only changes the likelihood.
 
-Prints one table: per h the plain leave-one-clip-out accuracy (not nested: shown for
-comparison), the nested accuracy, the h each outer fold chose, and the h chosen on all clips
-(the default, ``LIK_HORIZON_DEFAULT``). Writes ``--out`` (JSON) when given.
+Prints one table: per pair the plain leave-one-clip-out accuracy (not nested: shown for
+comparison), then the nested accuracy, the pair each outer fold chose, and the pair chosen on
+all clips (the defaults are ``LIK_HORIZON_DEFAULT`` and ``recognition.SHARE_DEFAULT``). Writes ``--out`` (JSON) when given.
 """
 from __future__ import annotations
 
@@ -40,6 +41,7 @@ def parse_args(argv=None):
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", default="package:camera", help="dataset (default: the built-in camera data)")
     p.add_argument("--horizons", default="1,3,5,8", help="the horizons to choose from (default: 1,3,5,8)")
+    p.add_argument("--shares", default="0,0.25,0.5,0.75,1", help="the covariance shares to choose from (default: 0,0.25,0.5,0.75,1)")
     p.add_argument("--jobs", type=int, default=2, help="worker processes (default: 2)")
     p.add_argument("--out", default=None, help="write the results here (JSON)")
     return p.parse_args(argv)
@@ -54,14 +56,14 @@ def _init(job):
 
 def scores_without(excluded: tuple[int, ...]) -> tuple[tuple[int, ...], dict]:
     """Fit every gesture's default eflow on the folds not in ``excluded`` and score each clip of
-    the excluded folds under every model at every horizon: {h: {clip index: {gesture: score}}}."""
+    the excluded folds under every model at every pair: {(h, share): {clip index: {gesture: score}}}."""
     from smashg_torch import DEFAULT_MODEL
     from smashg_torch.analysis.evaluation import standardised_states
-    from smashg_torch.analysis.recognition import log_likelihood_score
+    from smashg_torch.analysis.recognition import log_likelihood_score, shared_likelihoods
     from smashg_torch.dynamics.fitting import fit_models
     from smashg_torch.features import FeatureSpec
 
-    ds, fold_of, labels, horizons = _JOB["dataset"], _JOB["fold_of"], _JOB["labels"], _JOB["horizons"]
+    ds, fold_of, labels, horizons, shares = (_JOB[k] for k in ("dataset", "fold_of", "labels", "horizons", "shares"))
     train = [i for i, f in enumerate(fold_of) if f not in excluded]
     test = [i for i, f in enumerate(fold_of) if f in excluded]
     models = fit_models(ds, labels, DEFAULT_MODEL, None, FeatureSpec(), train, trainer={"progress": False})
@@ -70,7 +72,9 @@ def scores_without(excluded: tuple[int, ...]) -> tuple[tuple[int, ...], dict]:
         for g, m in models.items():
             trajs = [standardised_states(m, ds.clips[i]) for i in train if ds.clips[i].label == g]
             m.dynamics.fit_likelihood(trajs, h)
-        out[h] = {i: {g: log_likelihood_score(m, ds.clips[i]) for g, m in models.items()} for i in test}
+        for share in shares:
+            shared = shared_likelihoods(models, share)
+            out[h, share] = {i: {g: log_likelihood_score(m, ds.clips[i]) for g, m in shared.items()} for i in test}
     return excluded, out
 
 
@@ -83,6 +87,7 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     from smashg_torch.analysis.crossval import assign_folds
     from smashg_torch.synthesis.setup import open_data
+    from smashg_torch.analysis.recognition import SHARE_DEFAULT
     from smashg_torch.dynamics.eflow import LIK_HORIZON_DEFAULT
 
     try:
@@ -91,12 +96,19 @@ def main(argv=None) -> int:
         raise SystemExit(f"--horizons: comma-separated integers, got {args.horizons!r}")
     if not horizons or min(horizons) < 1:
         raise SystemExit("--horizons: integers >= 1")
+    try:
+        shares = sorted({float(v) for v in args.shares.split(",")})
+    except ValueError:
+        raise SystemExit(f"--shares: comma-separated numbers, got {args.shares!r}")
+    if not shares or min(shares) < 0 or max(shares) > 1:
+        raise SystemExit("--shares: numbers in 0..1")
+    pairs = [(h, v) for h in horizons for v in shares]
     t0 = time.perf_counter()
     ds = open_data(args.data)
     fold_of, n = assign_folds(ds, None)
     labels = list(ds.labels)
     truth = [c.label for c in ds.clips]
-    job = dict(dataset=ds, fold_of=fold_of, labels=labels, horizons=horizons)
+    job = dict(dataset=ds, fold_of=fold_of, labels=labels, horizons=horizons, shares=shares)
     tasks = [(a,) for a in range(n)] + list(itertools.combinations(range(n), 2))
     results: dict = {}
     if args.jobs > 1:
@@ -112,32 +124,37 @@ def main(argv=None) -> int:
             results[t] = scores_without(t)[1]
             print(f"{k}/{len(tasks)} model sets fitted ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
 
-    def correct(excluded, fold, h):
-        return [_best(results[excluded][h][i]) == truth[i] for i, f in enumerate(fold_of) if f == fold]
+    def correct(excluded, fold, pair):
+        return [_best(results[excluded][pair][i]) == truth[i] for i, f in enumerate(fold_of) if f == fold]
 
-    plain = {h: float(np.mean([c for a in range(n) for c in correct((a,), a, h)])) for h in horizons}
+    def rank(pair, hits):  # most clips; ties: the smaller h, then the smaller share
+        return hits, -pair[0], -pair[1]
+
+    plain = {p: float(np.mean([c for a in range(n) for c in correct((a,), a, p)])) for p in pairs}
     chosen, nested = [], []
     for a in range(n):
-        inner = {h: sum(sum(correct(tuple(sorted((a, b))), b, h)) for b in range(n) if b != a) for h in horizons}
-        best = max(horizons, key=lambda h: (inner[h], -h))
+        inner = {p: sum(sum(correct(tuple(sorted((a, b))), b, p)) for b in range(n) if b != a) for p in pairs}
+        best = max(pairs, key=lambda p: rank(p, inner[p]))
         chosen.append(best)
         nested += correct((a,), a, best)
-    on_all = max(horizons, key=lambda h: (plain[h], -h))
+    on_all = max(pairs, key=lambda p: rank(p, plain[p]))
     clips = len(truth)
-    print(f"\neflow's likelihood horizon on {args.data} ({clips} clips, {n} folds, leave-one-clip-out), "
-          f"{time.perf_counter() - t0:.0f} s\n")
-    print("| horizon h | recognised, leave-one-clip-out (not nested) |")
-    print("|---:|---:|")
+    print(f"\neflow's likelihood horizon h and covariance share on {args.data} ({clips} clips, {n} folds, "
+          f"leave-one-clip-out), {time.perf_counter() - t0:.0f} s\n")
+    print("| horizon h | " + " | ".join(f"share {v:g}" for v in shares) + " |")
+    print("|---:|" + "---:|" * len(shares))
     for h in horizons:
-        print(f"| {h} | {plain[h]:.0%} ({round(plain[h] * clips)}/{clips}) |")
-    print(f"\n**nested** (h chosen inside each outer fold): {np.mean(nested):.0%} ({sum(nested)}/{clips}); "
-          f"h chosen per outer fold: {chosen}; h chosen on all clips: {on_all} (LIK_HORIZON_DEFAULT = {LIK_HORIZON_DEFAULT})")
+        print(f"| {h} | " + " | ".join(f"{plain[h, v]:.0%} ({round(plain[h, v] * clips)}/{clips})" for v in shares) + " |")
+    print("\n(recognised, leave-one-clip-out, not nested)")
+    print(f"\n**nested** ((h, share) chosen inside each outer fold): {np.mean(nested):.1%} ({sum(nested)}/{clips}); "
+          f"chosen per outer fold: {chosen}; chosen on all clips: {on_all} "
+          f"(defaults: LIK_HORIZON_DEFAULT = {LIK_HORIZON_DEFAULT}, SHARE_DEFAULT = {SHARE_DEFAULT})")
     if args.out:
         from smashg_torch.fileio import atomic_write
 
-        text = json.dumps({"data": args.data, "horizons": horizons, "plain": plain,
-                                                "nested": float(np.mean(nested)), "chosen": chosen,
-                           "on_all": on_all}, indent=1)
+        text = json.dumps({"data": args.data, "horizons": horizons, "shares": shares,
+                           "plain": [{"h": h, "share": v, "accuracy": a} for (h, v), a in plain.items()],
+                           "nested": float(np.mean(nested)), "chosen": chosen, "on_all": on_all}, indent=1)
         atomic_write(args.out, lambda tmp: Path(tmp).write_text(text))
     return 0
 

@@ -24,7 +24,9 @@ The recogniser (:class:`LiveRecogniser`):
 - the **scores** are the batch recogniser's over the last ``window`` - 1 scored starts from the
   resting frames before the onset on: when every model has a likelihood (eflow, the default),
   each model's mean ``-log p(z[t+h] | z[t])`` (:func:`smashg_torch.analysis.recognition.likelihood_terms`,
-  ``h`` the model's horizon; the window then holds ``window + h - 1`` frames); otherwise its mean squared one-step residual, standardised units
+  ``h`` the model's horizon; the window then holds ``window + h - 1`` frames), the models'
+  covariances shared as the batch recogniser shares them
+  (:func:`smashg_torch.analysis.recognition.shared_likelihoods`); otherwise its mean squared one-step residual, standardised units
   (:func:`smashg_torch.analysis.recognition.one_step_score`);
 - the **confidence** is how sure the best model beats the second best on these pairs: the
   one-sided normal probability of the paired residual differences' mean, ``Phi(mean(d) /
@@ -150,10 +152,12 @@ class LiveRecogniser:
             raise SmashgError("live recognition needs hand models (trained on keypoints), not state models")
         self.models = dict(models)
         self.settings = (settings or LiveSettings()).check()
-        from .recognition import has_likelihood, likelihood_horizon
+        from .recognition import has_likelihood, likelihood_horizon, shared_likelihoods
 
         #: how the window is scored: by likelihood when every model has one (as ``evaluate``'s auto)
         self.method = "likelihood" if all(has_likelihood(m) for m in self.models.values()) else "one_step"
+        if self.method == "likelihood":  # the covariances shared as the batch recogniser shares them
+            self.models = shared_likelihoods(self.models)
         #: frames in the sliding window: ``window`` - 1 scored starts at every model's horizon
         #: (``window`` frames for one-step scores, ``window + h - 1`` for a likelihood h frames ahead)
         self.frames_in_window = self.settings.window + (

@@ -3,11 +3,12 @@
 In: one trained model per gesture and a clip. Out: the recognised gesture and every model's
 score -- lowest mean squared one-step residual (:func:`recognise`), or highest mean
 log-likelihood ``log p(z[t+h] | z[t])`` for models that have one (:func:`recognise_by`; ``h``
-is the model's own horizon, 8 frames for eflow) --, confusion matrices of
+is the model's own horizon, 5 frames for eflow; the models' covariances partly shared) --, confusion matrices of
 (true, recognised) pairs, and their heat map (:func:`plot_confusion`, matplotlib, PNG).
 """
 from __future__ import annotations
 
+import dataclasses
 import os
 from pathlib import Path
 
@@ -82,16 +83,53 @@ def log_likelihood_score(model: GestureModel, clip: Clip) -> float:
 
 RECOGNITION_METHODS = ("one_step", "likelihood")
 
+#: recognition by likelihood pulls each model's residual covariance this far towards the mean of
+#: the competing models' (:func:`shared_likelihoods`); chosen with eflow's horizon
+#: (``LIK_HORIZON_DEFAULT``) by ``experiments/tune_recognition.py`` on the built-in camera data,
+#: and nested there: 96% (52/54) of the outer clips (docs/tuning.md)
+SHARE_DEFAULT = 0.25
 
-def recognise_by(models: dict[str, GestureModel], clip: Clip, method: str = "one_step") -> tuple[str, dict[str, float]]:
+
+def shared_likelihoods(models: dict[str, GestureModel], share: float = SHARE_DEFAULT) -> dict[str, GestureModel]:
+    """The gesture models with each likelihood's covariance pulled towards the mean of all of
+    theirs: ``(1 - share) C_g + share mean_g C_g`` (``share`` in 0..1; 0: each its own).
+
+    Why: a gesture whose model explains its own clips loosely (a broad covariance) otherwise
+    wins on any clip that its true model explains less well than its training clips, whatever
+    gesture it is: on the built-in camera data every one of eflow's misses went to the broadest
+    model. With a shared part, the scores differ more by how far each prediction is from the
+    clip than by how broad each model is. Models are returned unchanged unless every one has a
+    likelihood covariance (eflow), the same horizon and the same standardised space (one
+    shared standardiser, the default of ``train`` and ``evaluate``)."""
+    share = float(share)
+    if not 0.0 <= share <= 1.0:
+        raise SmashgError(f"share must be in 0..1 (how far each covariance is pulled to the mean), got {share}")
+    if share == 0.0 or len(models) < 2:
+        return dict(models)
+    dyns = [m.dynamics for m in models.values()]
+    covs = [d.likelihood_covariance() if callable(getattr(d, "likelihood_covariance", None)) else None for d in dyns]
+    if any(c is None for c in covs) or len({c.shape for c in covs}) != 1 or len({likelihood_horizon(d) for d in dyns}) != 1:
+        return dict(models)
+    first = next(iter(models.values())).standardizer
+    if not all(np.array_equal(m.standardizer.mean, first.mean) and np.array_equal(m.standardizer.scale, first.scale)
+               for m in models.values()):
+        return dict(models)
+    mean = np.mean(covs, axis=0)
+    return {g: dataclasses.replace(m, dynamics=m.dynamics.with_likelihood_covariance((1.0 - share) * c + share * mean))
+            for (g, m), c in zip(models.items(), covs)}
+
+
+def recognise_by(models: dict[str, GestureModel], clip: Clip, method: str = "one_step",
+                 share: float = SHARE_DEFAULT) -> tuple[str, dict[str, float]]:
     """The gesture whose model explains ``clip`` best, and every model's score:
     ``one_step`` -- lowest mean squared one-step residual (as :func:`recognise`);
-    ``likelihood`` -- highest mean log-likelihood (models with ``log_likelihood`` only)."""
+    ``likelihood`` -- highest mean log-likelihood (models with ``log_likelihood`` only), their
+    covariances shared by ``share`` (:func:`shared_likelihoods`)."""
     if method == "one_step":
         return recognise(models, clip)
     if method != "likelihood":
         raise SmashgError(f"unknown recognition method {method!r}; choose one of {', '.join(RECOGNITION_METHODS)}")
-    scores = {g: log_likelihood_score(m, clip) for g, m in models.items()}
+    scores = {g: log_likelihood_score(m, clip) for g, m in shared_likelihoods(models, share).items()}
     finite = {g: s for g, s in scores.items() if np.isfinite(s)}
     return (max(finite, key=finite.get) if finite else next(iter(scores))), scores
 

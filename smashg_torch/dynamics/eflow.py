@@ -85,11 +85,13 @@ K_INIT_RANGE = (2e-3, 0.9)
 #: in training cannot give an infinite density
 LIK_VAR_FLOOR = 1e-4
 #: the likelihood's horizon (frames): a clip is scored by the density of ``z[t + h]`` given
-#: ``z[t]``. The choice of ``experiments/tune_recognition.py`` on all the built-in camera data
-#: (from 1, 3, 5, 8: leave-one-clip-out 80 / 89 / 91 / 93%); the same choice made inside every
-#: outer fold by an inner leave-one-clip-out over that fold's training clips (5 or 8) scores 91%
-#: on the outer clips, the figure that is nested (docs/tuning.md)
-LIK_HORIZON_DEFAULT = 8
+#: ``z[t]``. Chosen with the covariance share of recognition (``recognition.SHARE_DEFAULT``) by
+#: ``experiments/tune_recognition.py`` on all the built-in camera data: the pair (5, 0.25) from
+#: h in 1, 3, 5, 8 and share in 0, 0.25, 0.5, 0.75, 1 (leave-one-clip-out 96%; h = 8 with no
+#: share, the earlier default, 93%). The same choice made inside every outer fold by an inner
+#: leave-one-clip-out over that fold's training clips scores 96% (52/54) on the outer clips,
+#: the figure that is nested (docs/tuning.md)
+LIK_HORIZON_DEFAULT = 5
 
 
 def _stability_limit(coeffs) -> float:
@@ -325,6 +327,28 @@ class EFlowDynamics(DynamicsModel):
             self._state.update(lik_h=np.array([h], dtype=np.int64), lik_prec=np.linalg.inv(cov),
                                lik_logdet=np.array([logdet], dtype=np.float64))
         return self
+
+    def likelihood_covariance(self) -> np.ndarray | None:
+        """(D, D) the covariance of the fitted likelihood (:meth:`fit_likelihood`), or None for a
+        checkpoint without one."""
+        if self._state is None or "lik_prec" not in self._state:
+            return None
+        return np.linalg.inv(self._state["lik_prec"])
+
+    def with_likelihood_covariance(self, cov: np.ndarray) -> "EFlowDynamics":
+        """A copy of this fitted model (the same field, the same horizon) whose likelihood has the
+        covariance ``cov`` (D, D, symmetric positive definite); this model is unchanged."""
+        import copy
+
+        if self.likelihood_covariance() is None:
+            raise SmashgError("eflow: this model has no fitted likelihood covariance to replace")
+        cov = np.asarray(cov, dtype=np.float64)
+        sign, logdet = np.linalg.slogdet(cov)
+        if cov.shape != self._state["lik_prec"].shape or sign <= 0:
+            raise SmashgError(f"eflow: a likelihood covariance must be a {self._state['lik_prec'].shape} positive definite matrix")
+        other = copy.copy(self)
+        other._state = dict(self._state, lik_prec=np.linalg.inv(cov), lik_logdet=np.array([logdet], dtype=np.float64))
+        return other
 
     def flow_basis(self, trajs: list[np.ndarray], x_star: np.ndarray, moving: np.ndarray) -> np.ndarray | None:
         """(m, r) the top ``subspace`` principal directions of the training frames around the end

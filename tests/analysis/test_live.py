@@ -203,21 +203,23 @@ def test_a_still_noisy_hand_and_a_slowly_drifting_rest_start_nothing(builtin_mod
 
 def test_the_default_models_are_scored_by_their_likelihood():
     """With the shipped eflow models (every one has a likelihood) the window's scores are each
-    model's mean -log p(z[t+h] | z[t]), and a camera clip is decided as its gesture."""
-    from smashg_torch.analysis.recognition import likelihood_terms
+    model's mean -log p(z[t+h] | z[t]) with the covariances shared as the batch recogniser
+    shares them, and a camera clip is decided as its gesture."""
+    from smashg_torch.analysis.recognition import likelihood_terms, shared_likelihoods
     from smashg_torch.data.camera import open_camera_data
     from smashg_torch.dynamics.shipped import SHIPPED_DIR
 
     models = load_gesture_models(SHIPPED_DIR)
     rec = LiveRecogniser(models)
     assert rec.method == "likelihood"
+    shared = shared_likelihoods(models)
     clip = next(c for c in open_camera_data().clips if c.name == "ok_004")
     checked = 0
     for t in range(len(clip)):
         u = rec.update(t, clip.keypoints[t] if clip.mask[t] else None)
         if u.scores and rec.onset is not None:
             window = rec._window_clip()
-            for g, m in models.items():
+            for g, m in shared.items():
                 assert u.scores[g] == pytest.approx(float(np.nanmean(-likelihood_terms(m, window))))
             checked += 1
     assert checked >= 5
