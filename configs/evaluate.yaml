@@ -14,6 +14,7 @@ k: 5                    # horizon of the k-step error
 recognition: auto       # one_step | likelihood | auto (likelihood when the model offers one)
 out: runs/evaluate/${model.name}   # metrics.json, metrics.md, confusion.png, config.yaml
 progress: true          # a progress bar over the folds on a terminal; one line per fold otherwise
+ray: null               # run the folds as Ray tasks: local | auto | HOST:PORT (the extra: pip install -e ".[ray]"); null: no Ray
 jobs: auto              # folds fitted at once in worker processes: auto (one per core, at most 4) or N; 1: in this process
 validity: true          # hand data: validity of every scored rollout (palm, bones, IK joint limits, encode/decode) vs the held-out clips
 rollouts: true          # write the scored rollouts (one per held-out clip, from its first frame) to <out>/rollouts/ (dataset format)

@@ -3,6 +3,7 @@
     python experiments/lasa_benchmark.py                                  (krr, rff, gp, node [, eflow]; 7 folds)
     python experiments/lasa_benchmark.py --models krr,rff --folds 7 --out runs/lasa
     python experiments/lasa_benchmark.py --models gp,node --folds 3 --out runs/lasa_slow
+    python experiments/lasa_benchmark.py --models eflow --ray local       (every (shape, model) a Ray task; the extra 'ray')
 
 For every shape (7 demonstrations, 100 frames of 2-D positions in mm, every 10th sample of
 the LASA files; see ``smashg_torch.data.lasa``) and every model:
@@ -87,6 +88,8 @@ def parse_args(argv=None):
     p.add_argument("--figure-model", default=None,
                    help="model drawn next to the baseline (default: the lowest mean held-out DTW, other than a krr with the baseline's parameters)")
     p.add_argument("--no-figure", action="store_true", help="do not draw lasa_rollouts.png")
+    p.add_argument("--ray", default=None, metavar="local|auto|ADDRESS",
+                   help="run every (shape, model) as a Ray task (the extra 'ray'; default: one after the other here)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p.parse_args(argv)
 
@@ -157,6 +160,20 @@ class Runner:
         model_all = self.fit(shape_data, shape, list(range(n)))
         train = [demo_error(model_all, c.states) for c in clips]
         return {"heldout": heldout, "train": train}, model_all
+
+
+def evaluate_job(job: dict) -> dict:
+    """One (shape, model): its per-demo errors, the model fitted on all demos (when ``keep``) and
+    its fit time; or the error it raised. The same in this process and as a Ray task."""
+    import torch
+
+    torch.set_num_threads(1)
+    runner = Runner(job["key"], job["name"], job["params"], job["trainer"], job["log_root"])
+    try:
+        res, model_all = runner.evaluate(job["shape_data"], job["shape"], job["folds"])
+    except Exception as exc:
+        return {"error": f"{type(exc).__name__} on {job['shape']}: {exc}", "traceback": traceback.format_exc()}
+    return {"res": res, "model": model_all if job["keep"] else None, "fit_seconds": runner.fit_seconds, "fits": runner.fits}
 
 
 # --- tables -----------------------------------------------------------------------------------
@@ -337,26 +354,35 @@ def main(argv=None) -> int:
     fig_models: dict[tuple[str, str], object] = {}
     with tempfile.TemporaryDirectory(prefix="smashg-lasa-") as logs:
         runners = {k: Runner(k, n, p, t, logs) for k, (n, p, t) in settings.items()}
-        bar = tqdm(shapes, desc="LASA shapes", unit="shape", file=sys.stderr, dynamic_ncols=True,
+        jobs = [dict(key=key, name=runners[key].name, params=runners[key].params, trainer=runners[key].trainer,
+                     log_root=str(Path(logs) / shape), shape=shape, folds=args.folds, keep=shape in fig_shapes,
+                     shape_data=Dataset(clips=data.by_label(shape), labels=[shape], description=f"LASA {shape}"))
+                for shape in shapes for key in keys]
+        if args.ray:
+            from smashg_torch.scale.tasks import map_in_order  # the extra 'ray'
+
+            done = map_in_order(evaluate_job, jobs, args.ray)
+        else:
+            done = map(evaluate_job, jobs)
+        bar = tqdm(total=len(jobs), desc="LASA (shape, model)", unit="fit set", file=sys.stderr, dynamic_ncols=True,
                    disable=True if args.no_progress else None)
-        for shape in bar:
-            bar.set_postfix(shape=shape)
-            shape_data = Dataset(clips=data.by_label(shape), labels=[shape], description=f"LASA {shape}")
-            for key in keys:
-                if key in failed:
-                    continue
-                try:
-                    res, model_all = runners[key].evaluate(shape_data, shape, args.folds)
-                except Exception as exc:  # one broken model must not lose the others' rows
-                    traceback.print_exc()
-                    failed[key] = f"{type(exc).__name__} on {shape}: {exc}"
-                    if key == BASELINE:
-                        print(f"error: the baseline failed: {failed[key]}", file=sys.stderr)
-                        return 1
-                    continue
-                results[key][shape] = res
-                if shape in fig_shapes:
-                    fig_models[(key, shape)] = model_all
+        for job, got in zip(jobs, done):
+            bar.update(1)
+            key, shape = job["key"], job["shape"]
+            if "error" in got:  # one broken model must not lose the others' rows
+                print(got["traceback"], file=sys.stderr)
+                failed.setdefault(key, got["error"])
+                if key == BASELINE:
+                    print(f"error: the baseline failed: {failed[key]}", file=sys.stderr)
+                    return 1
+                continue
+            if key in failed:
+                continue
+            runners[key].fit_seconds += got["fit_seconds"]
+            runners[key].fits += got["fits"]
+            results[key][shape] = got["res"]
+            if got["model"] is not None:
+                fig_models[(key, shape)] = got["model"]
         bar.close()
     wall = time.perf_counter() - t_start
     summary = summarise(results, shapes, keys, runners)

@@ -4,6 +4,7 @@
     python -m smashg_torch.extract videos/ --out data/mine            # videos/<gesture>/<clip>.mp4
     python -m smashg_torch.extract frames/ --out data/mine --label ok --fps 30   # a folder of images
     python -m smashg_torch.extract clip.mp4 --out data/mine --backend remote --server 127.0.0.1:3333
+    python -m smashg_torch.extract videos/ --out data/mine --ray local [--resume]   # many videos on Ray (the extra 'ray')
 
 (Inputs, the clip format, handedness, gaps and filters: :mod:`smashg_torch.pose.extract`; ``--help`` shows them.)
 """
@@ -13,6 +14,7 @@ import argparse
 
 from .cli import ArgumentParser, user_errors
 from .data.dataset import Dataset
+from .errors import ConfigError
 from .pose import extract as _extract
 from .pose.adapter import load_adapter
 from .pose.backend import available_backends
@@ -52,6 +54,12 @@ def parse_args(argv=None):
     p.add_argument("--adapter", default=None, help="a skeleton adapter .npz: map the keypoints onto its skeleton (default: none)")
     p.add_argument("--skip-bad", action="store_true", help="skip clips without a hand (warning) instead of failing")
     p.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
+    p.add_argument("--ray", default=None, metavar="local|auto|ADDRESS",
+                   help="spread the videos over Ray actors: local (a Ray on this machine), auto (the cluster this machine "
+                        "joined) or a cluster's HOST:PORT; needs the extra: pip install -e \".[ray]\" (default: no Ray)")
+    p.add_argument("--workers", type=int, default=None, help="with --ray: actors (default: one per CPU, or per GPU)")
+    p.add_argument("--resume", action="store_true",
+                   help="with --ray: go on from OUT.partial/ (an interrupted run) and skip the videos already in OUT")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None, help="progress bar (default: when stderr is a terminal)")
     return p.parse_args(argv)
 
@@ -61,10 +69,17 @@ def run(args) -> Dataset:
     options = ExtractOptions(every=args.every, max_gap=args.max_gap, long_gaps=args.long_gaps, min_frames=args.min_frames,
                              filter=args.filter, min_cutoff=args.min_cutoff, beta=args.beta, fps=args.fps,
                              handedness=args.handedness, mirrored_input=args.mirrored_input, mirror=args.mirror)
-    return extract(args.input, args.out, label=args.label, backend=args.backend, options=options, overwrite=args.overwrite,
-                   skip_bad=args.skip_bad, progress=args.progress, tracking=args.tracking, device=args.device,
-                   threads=args.threads, server=args.server, token=resolve_token(args.token, args.token_file),
-                   adapter=load_adapter(args.adapter) if args.adapter else None)
+    common = dict(label=args.label, backend=args.backend, options=options, overwrite=args.overwrite,
+                  skip_bad=args.skip_bad, progress=args.progress, tracking=args.tracking, device=args.device,
+                  threads=args.threads, server=args.server, token=resolve_token(args.token, args.token_file),
+                  adapter=load_adapter(args.adapter) if args.adapter else None)
+    if args.ray is None:
+        if args.resume or args.workers is not None:
+            raise ConfigError("--resume and --workers go with --ray (the plain run writes OUT only at its end)")
+        return extract(args.input, args.out, **common)
+    from .scale.extract import extract_on_ray
+
+    return extract_on_ray(args.input, args.out, address=args.ray, workers=args.workers, resume=args.resume, **common)
 
 
 def main(argv=None):

@@ -139,6 +139,7 @@ def cross_validate(
     order: int = 1,
     velocity_target: str = "auto",
     jobs: int | str = 1,
+    ray: str | None = None,
 ) -> dict:
     """Cross-validate ``model_name`` on ``dataset`` (see the module docstring); returns the
     JSON-able metrics (what ``metrics.json`` holds; non-finite values as None).
@@ -153,6 +154,8 @@ def cross_validate(
     ``order``: 2 learns positions and velocities (:mod:`smashg_torch.dynamics.second_order`),
     ``velocity_target`` what their velocity half learns. ``jobs``: folds fitted at once in worker
     processes (``"auto"``: one per core, at most 4); the metrics are those of ``jobs=1``.
+    ``ray``: run the folds as Ray tasks instead (local, auto or a cluster's address; the extra
+    'ray', :mod:`smashg_torch.scale.tasks`); the metrics are again the plain run's.
     """
     t_start = time.perf_counter()
     fold_of, n_folds = assign_folds(dataset, folds)
@@ -167,6 +170,11 @@ def cross_validate(
     spec = (spec or FeatureSpec()) if dataset.kind == "hand" else None
     labels = list(dataset.labels)
     jobs = resolve_jobs(jobs, n_folds)
+    if ray is not None:
+        from ..scale import check_address, require_ray
+
+        ray = check_address(ray)
+        require_ray()
     rows, assignments, fit_seconds, kept, real_rows = [], [], 0.0, [], []
     user_log_dir = (trainer or {}).get("log_dir")
     with tempfile.TemporaryDirectory(prefix="smashg-evaluate-") as tmp:
@@ -174,11 +182,18 @@ def cross_validate(
                    trainer=trainer, log_root=str(user_log_dir or tmp), standardizer=standardizer, order=order,
                    velocity_target=velocity_target, k=k, method=method, keep=rollouts is not None, validity=validity)
         per_fold_lines = bool(progress) and not (hasattr(sys.stderr, "isatty") and sys.stderr.isatty())
-        bar = tqdm(total=n_folds, desc=f"{model_name}: folds" + (f" ({jobs} jobs)" if jobs > 1 else ""), unit="fold",
+        where = f" (Ray: {ray})" if ray is not None else (f" ({jobs} jobs)" if jobs > 1 else "")
+        bar = tqdm(total=n_folds, desc=f"{model_name}: folds{where}", unit="fold",
                    disable=None if progress else True, file=sys.stderr, dynamic_ncols=True)
         results = {}
         try:
-            for fold, res in _fold_results(job, n_folds, jobs):
+            if ray is not None:
+                from ..scale.tasks import fold_results
+
+                stream = fold_results(job, n_folds, ray)
+            else:
+                stream = _fold_results(job, n_folds, jobs)
+            for fold, res in stream:
                 results[fold] = res
                 done = [r["predicted"] == r["label"] for f in results for r in results[f]["rows"]]
                 bar.update(1)
@@ -370,6 +385,11 @@ def evaluate_config(cfg) -> tuple[dict, dict[str, Path]]:
     params = OmegaConf.to_container(cfg.model.params, resolve=True) if cfg.model.get("params") is not None else {}
     check_options(cfg.model.name, params, cfg.k, cfg.recognition)
     resolve_jobs(cfg.get("jobs", 1), 1)  # a bad jobs value is reported before any work
+    if cfg.get("ray") is not None:  # and a bad ray value, or Ray missing
+        from ..scale import check_address, require_ray
+
+        check_address(cfg.ray)
+        require_ray()
     trainer_settings(OmegaConf.to_container(cfg.trainer, resolve=True))
     dataset = open_dataset(cfg.data.path, cfg.data.generate, cfg.data.n_clips, cfg.data.seed)
     assign_folds(dataset, cfg.folds)  # cheap checks first: a bad folds value or too few clips
@@ -378,5 +398,6 @@ def evaluate_config(cfg) -> tuple[dict, dict[str, Path]]:
     result = cross_validate(dataset, cfg.model.name, params, spec, trainer, cfg.folds, cfg.k, cfg.recognition,
                             progress=cfg.get("progress", True), standardizer=standardizer_config(cfg),
                             rollouts=Path(cfg.out) / "rollouts" if cfg.get("rollouts", True) else None,
-                            validity=bool(cfg.get("validity", True)), jobs=cfg.get("jobs", 1), **state_config(cfg))
+                            validity=bool(cfg.get("validity", True)), jobs=cfg.get("jobs", 1), ray=cfg.get("ray"),
+                            **state_config(cfg))
     return result, write_report(result, cfg.out, OmegaConf.to_yaml(cfg, resolve=True))

@@ -88,6 +88,11 @@ def train_gestures(cfg: DictConfig, progress: Callable[[str], None] | None = Non
     from .fitting import fit_models
 
     preflight(cfg)
+    if cfg.get("ray") is not None:  # a bad ray value, or Ray missing: one line before any work
+        from ..scale import check_address, require_ray
+
+        check_address(cfg.ray)
+        require_ray()
     dataset = open_dataset(cfg.data.path, cfg.data.generate, cfg.data.n_clips, cfg.data.seed)
     pooled = cfg.get("pooled", False)
     if not isinstance(pooled, bool):
@@ -102,7 +107,7 @@ def train_gestures(cfg: DictConfig, progress: Callable[[str], None] | None = Non
     # every checkpoint folder is checked (safe names, inside checkpoint_dir) before anything is trained or written
     folders = {g: checkpoint_folder(cfg.checkpoint_dir, g, cfg.model.name) for g in gestures}
     models = fit_models(dataset, gestures, cfg.model.name, params, spec, train_idx, progress=progress, trainer=trainer,
-                        standardizer=standardizer_config(cfg), **state_config(cfg))
+                        standardizer=standardizer_config(cfg), ray=cfg.get("ray"), **state_config(cfg))
     out = {}
     for g, model in models.items():
         folder = folders[g]

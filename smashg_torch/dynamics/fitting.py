@@ -68,8 +68,10 @@ def fit_models(
     standardizer: dict | None = None,
     order: int = 1,
     velocity_target: str = "auto",
+    ray: str | None = None,
 ) -> dict[str, GestureModel]:
-    """Fit a model per gesture on the training clips ``train_idx`` (default: all).
+    """Fit a model per gesture on the training clips ``train_idx`` (default: all); ``ray``
+    (local, auto or an address; the extra 'ray'): the gestures as Ray tasks, the same models.
 
     By default one :class:`Standardizer` is fitted on the training frames of every gesture and
     shared by all models, so their fields live in one space (their vector fields can be drawn
@@ -81,7 +83,7 @@ def fit_models(
     :mod:`smashg_torch.dynamics.second_order`); the standardiser is then fitted on it, and
     ``velocity_target`` (auto | next | rate) says what the model's velocity half learns.
     """
-    from .second_order import check_order, next_velocity_pairs, order_states, velocity_target as resolve_target
+    from .second_order import check_order, order_states, velocity_target as resolve_target
 
     order = check_order(order)
     if order == 2 and not getattr(model_class(model_name), "second_order", True):
@@ -95,8 +97,8 @@ def fit_models(
     states = [order_states(s, order) for s in dataset_states(dataset, spec)]
     train_idx = list(range(len(dataset.clips))) if train_idx is None else list(train_idx)
     shared = fit_standardizer([states[i] for i in train_idx], st) if st["per"] == "shared" else None
-    models = {}
     run_id = new_run_id()  # one run: every model of this call records the same id
+    jobs = []
     for g in gestures:
         idx = [i for i in train_idx if g == ALL or dataset.clips[i].label == g]
         if not idx:
@@ -105,21 +107,41 @@ def fit_models(
         settings = dict(trainer or {})
         if settings.get("log_dir"):  # "{gesture}" in the folder name is filled in per model
             settings["log_dir"] = str(settings["log_dir"]).replace("{gesture}", g)
-        data = TrainData.from_trajectories([std.transform(states[i]) for i in idx], trainer=settings)
-        if target == "next":  # the velocity half learns the next velocity, on the pairs alone
-            data = TrainData(data.X, next_velocity_pairs(data.X, data.Y), [], [], data.trainer)
-        dyn = new_dynamics(model_name, model_params)
-        dyn.fit(data)
         info = {
             "train_clips": [dataset.clips[i].name for i in idx],
-            "pairs": int(len(data.X)),
+            "pairs": None,  # filled in by fit_one
             "dataset": str(dataset.root) if dataset.root else None,
             "labels": list(dataset.labels),
             "standardizer": st,
             "order": order,
             "velocity_target": target if order == 2 else None,
         }
-        models[g] = GestureModel(dyn, std, g, spec.to_dict() if spec else None, info, run_id, order, target)
+        jobs.append(dict(gesture=g, trajectories=[std.transform(states[i]) for i in idx], standardizer=std, settings=settings,
+                         model_name=model_name, model_params=model_params, target=target, order=order, info=info,
+                         spec=spec.to_dict() if spec else None, run_id=run_id))
+    if ray is None:
+        fitted = map(fit_one, jobs)
+    else:
+        from ..scale.tasks import map_in_order  # the extra 'ray'
+
+        fitted = map_in_order(fit_one, jobs, ray)
+    models = {}
+    for job, model in zip(jobs, fitted):
+        models[job["gesture"]] = model
         if progress is not None:
-            progress(g)
+            progress(job["gesture"])
     return models
+
+
+def fit_one(job: dict) -> GestureModel:
+    """One gesture's model from its job (made by :func:`fit_models`: its standardised
+    trajectories, standardiser, settings and what its ``info`` records)."""
+    from .second_order import next_velocity_pairs
+
+    data = TrainData.from_trajectories(job["trajectories"], trainer=job["settings"])
+    if job["target"] == "next":  # the velocity half learns the next velocity, on the pairs alone
+        data = TrainData(data.X, next_velocity_pairs(data.X, data.Y), [], [], data.trainer)
+    dyn = new_dynamics(job["model_name"], job["model_params"])
+    dyn.fit(data)
+    info = dict(job["info"], pairs=int(len(data.X)))
+    return GestureModel(dyn, job["standardizer"], job["gesture"], job["spec"], info, job["run_id"], job["order"], job["target"])

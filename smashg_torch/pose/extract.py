@@ -454,6 +454,49 @@ def write_dataset(dataset: Dataset, out: Path) -> Path:
     return out
 
 
+def check_out(out, overwrite: bool, exists_hint: str = "pass --overwrite to replace it") -> Path:
+    """``out`` as a dataset folder to write: writable, not a file, not there unless ``overwrite``."""
+    out = check_writable(out, "--out", error=ExtractError)
+    if out.exists() and not out.is_dir():
+        raise ExtractError(f"{out}: exists and is not a folder; give another --out")
+    if out.exists() and not overwrite:
+        raise ExtractError(f"{out}: already exists ({exists_hint})")
+    return out
+
+
+def check_backend(backend: str, tracking: bool, server: str | None) -> dict:
+    """A clear error for an unknown backend; the provenance every clip of the run carries."""
+    if backend not in available_backends():
+        raise ConfigError(f"unknown pose backend {backend!r}; available: {', '.join(available_backends())}")
+    prov = {"backend": backend, "tracking": tracking}
+    if server:
+        prov["server"] = server
+    return prov
+
+
+def finish(clips: list[Clip], input_path, out: Path, backend: str, log=print, adapter=None, note: str = "") -> Dataset:
+    """The extracted ``clips`` (in source order) as the dataset ``out``: names made unique, the
+    ``adapter`` applied (not to clips that carry one already), written atomically, one line per clip logged."""
+    if not clips:
+        raise ExtractError(f"{input_path}: no clip could be extracted")
+    _unique_names(clips)
+    if adapter is not None:
+        for c in clips:
+            if "skeleton_adapter" not in c.provenance:
+                c.keypoints = adapter.apply(c.keypoints)
+                c.provenance["skeleton_adapter"] = {"form": adapter.form, "ridge": adapter.ridge, "frames": adapter.frames}
+    labels = sorted({c.label for c in clips})
+    dataset = Dataset(clips, labels, description=f"hand keypoints extracted from {input_path} by smashg_torch.extract ({backend})")
+    write_dataset(dataset, out)
+    for c in clips:
+        p = c.provenance
+        log(f"{c.label}/{c.name}: {len(c)} frames at {c.fps:g} fps, hand detected in {p['detected_frames']} "
+            f"and interpolated in {len(p['interpolated_frames'])}; {p['original_handedness']} hand"
+            f"{' (mirrored to left)' if p['mirrored'] else ''}")
+    log(f"wrote {out}: {len(clips)} clip(s), labels {', '.join(labels)}{note}")
+    return dataset
+
+
 def extract(input_path, out, *, label: str | None = None, backend: str = "mediapipe", options: ExtractOptions | None = None,
             overwrite: bool = False, skip_bad: bool = False, progress: bool | None = None, tracking: bool = True,
             device: str = "cpu", threads: int | None = None, server: str | None = None, token: str | None = None,
@@ -461,18 +504,10 @@ def extract(input_path, out, *, label: str | None = None, backend: str = "mediap
     """Extract every clip of ``input_path`` and write the dataset to ``out`` (atomically);
     ``adapter``: a :class:`~smashg_torch.pose.adapter.SkeletonAdapter` for the world keypoints."""
     options = (options or ExtractOptions()).check()
-    out = check_writable(out, "--out", error=ExtractError)
-    if out.exists() and not out.is_dir():
-        raise ExtractError(f"{out}: exists and is not a folder; give another --out")
-    if out.exists() and not overwrite:
-        raise ExtractError(f"{out}: already exists (pass --overwrite to replace it)")
+    out = check_out(out, overwrite)
     sources = find_sources(input_path, label)
-    if backend not in available_backends():
-        raise ConfigError(f"unknown pose backend {backend!r}; available: {', '.join(available_backends())}")
+    prov = check_backend(backend, tracking, server)
     estimator = make_backend(backend, tracking=tracking, device=device, threads=threads, server=server, token=token)
-    prov = {"backend": backend, "tracking": tracking}
-    if server:
-        prov["server"] = server
     clips: list[Clip] = []
     try:
         for source in sources:
@@ -485,20 +520,4 @@ def extract(input_path, out, *, label: str | None = None, backend: str = "mediap
     finally:
         if hasattr(estimator, "close"):
             estimator.close()
-    if not clips:
-        raise ExtractError(f"{input_path}: no clip could be extracted")
-    _unique_names(clips)
-    if adapter is not None:
-        for c in clips:
-            c.keypoints = adapter.apply(c.keypoints)
-            c.provenance["skeleton_adapter"] = {"form": adapter.form, "ridge": adapter.ridge, "frames": adapter.frames}
-    labels = sorted({c.label for c in clips})
-    dataset = Dataset(clips, labels, description=f"hand keypoints extracted from {input_path} by smashg_torch.extract ({backend})")
-    write_dataset(dataset, out)
-    for c in clips:
-        p = c.provenance
-        log(f"{c.label}/{c.name}: {len(c)} frames at {c.fps:g} fps, hand detected in {p['detected_frames']} "
-            f"and interpolated in {len(p['interpolated_frames'])}; {p['original_handedness']} hand"
-            f"{' (mirrored to left)' if p['mirrored'] else ''}")
-    log(f"wrote {out}: {len(clips)} clip(s), labels {', '.join(labels)}")
-    return dataset
+    return finish(clips, input_path, out, backend, log, adapter)
