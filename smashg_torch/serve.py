@@ -6,6 +6,11 @@
 Clients: ``smashg_torch.pose.remote.RemoteHands`` (the ``remote`` pose backend), e.g.
 ``python -m smashg_torch.extract clip.mp4 --out data/x --backend remote --server 127.0.0.1:3333``.
 
+    python -m smashg_torch.serve --ray local|auto|ADDRESS --replicas N --port 8000   (HTTP on Ray Serve, many cameras)
+
+serves the same estimator as a Ray Serve deployment (the extra 'ray'; :mod:`smashg_torch.scale.serve`),
+for ``--backend rayserve --server http://HOST:8000/``.
+
 (Wire format and behaviour: :mod:`smashg_torch.pose.server`; ``--help`` shows them.)
 """
 from __future__ import annotations
@@ -15,6 +20,7 @@ import logging
 import sys
 
 from .cli import ArgumentParser, user_errors
+from .errors import ConfigError
 from .pose import server as _server
 from .pose.server import DEFAULT_MAX_PIXELS, PoseServer, log, serve_until_signal
 from .pose.wire import DEFAULT_MAX_BYTES, DEFAULT_PORT, TOKEN_ENV, resolve_token
@@ -54,6 +60,9 @@ def parse_args(argv=None):
                    help="payload bytes buffered for all connections together; more get busy (default: %(default)s)")
     p.add_argument("--decode-timeout", type=float, default=5.0,
                    help="seconds a costly frame (a large progressive JPEG) may take to decode before it is stopped (default: 5)")
+    p.add_argument("--ray", default=None, metavar="local|auto|ADDRESS",
+                   help="serve over HTTP on Ray Serve instead (the extra 'ray'): --port defaults to 8000 there")
+    p.add_argument("--replicas", type=int, default=1, help="with --ray: estimator replicas, one CPU or GPU each (default: 1)")
     p.add_argument("--quiet", action="store_true", help="log warnings only")
     return p.parse_args(argv)
 
@@ -63,6 +72,14 @@ def run(args) -> None:
     logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO, format="%(asctime)s %(levelname)s %(message)s",
                         stream=sys.stderr)
     token = resolve_token(args.token, args.token_file)
+    if args.ray is not None:
+        from .scale.serve import serve_forever
+
+        if args.replicas < 1:
+            raise ConfigError(f"--replicas must be >= 1, got {args.replicas}")
+        return serve_forever(args.ray, args.replicas, args.host, 8000 if args.port == DEFAULT_PORT else args.port,
+                             model=args.model, threads=args.threads or 1, device=args.device, token=token,
+                             max_bytes=args.max_bytes, max_pixels=args.max_pixels, decode_timeout=args.decode_timeout)
     server = PoseServer(args.host, args.port, token=token, **{k: getattr(args, k) for k in SETTINGS})
     server.load_models()
     if token is None and args.host not in ("127.0.0.1", "localhost", "::1"):

@@ -53,7 +53,10 @@ BUILTIN_BACKENDS = {
     "mediapipe": "smashg_torch.pose.estimator",
     "mediapipe-lite": "smashg_torch.pose.estimator",
     "remote": "smashg_torch.pose.remote",
+    "rayserve": "smashg_torch.pose.http_client",
 }
+#: the backends that talk to a server (--server)
+SERVER_BACKENDS = ("remote", "rayserve")
 
 
 def register_backend(name: str) -> Callable[[Callable[..., PoseBackend]], Callable[..., PoseBackend]]:
@@ -98,10 +101,10 @@ def make_backend(name: str, *, tracking: bool = True, device: str = "cpu", threa
     ``options`` go to the backend as they are."""
     if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
         raise ConfigError(f"--threads must be an integer >= 1, got {threads!r}")
-    if name == "remote" and not server:
-        raise ConfigError("--backend remote needs --server HOST:PORT")
-    if name != "remote" and server:
-        raise ConfigError(f"--server is only for --backend remote (got --backend {name})")
+    if name in SERVER_BACKENDS and not server:
+        raise ConfigError(f"--backend {name} needs --server " + ("HOST:PORT" if name == "remote" else "http://HOST:PORT/"))
+    if name not in SERVER_BACKENDS and server:
+        raise ConfigError(f"--server is only for --backend {' or '.join(SERVER_BACKENDS)} (got --backend {name})")
     if name not in BACKEND_REGISTRY and name in BUILTIN_BACKENDS:
         importlib.import_module(BUILTIN_BACKENDS[name])
     if name not in BACKEND_REGISTRY:

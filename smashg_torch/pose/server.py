@@ -218,6 +218,28 @@ def image_dimensions(data: bytes) -> tuple[str, int, int]:
     raise ValueError("not a JPEG or PNG image")
 
 
+def check_frame_size(payload: bytes, max_pixels: int = DEFAULT_MAX_PIXELS) -> tuple[str, int, int]:
+    """(format, width, height) of a JPEG/PNG frame from its header alone; BadImage for anything
+    else, or outside the limits (sides of at least :data:`MIN_SIDE`, at most ``max_pixels``)."""
+    try:
+        fmt, width, height = image_dimensions(payload)
+    except ValueError as exc:
+        raise BadImage(str(exc)) from None
+    if width < MIN_SIDE or height < MIN_SIDE or width * height > max_pixels:
+        raise BadImage(f"{fmt} image of {width}x{height} pixels is outside the limits (sides of at least {MIN_SIDE}, "
+                       f"at most {max_pixels} pixels)")
+    return fmt, width, height
+
+
+def checked_frame(image: np.ndarray | None, fmt: str, width: int, height: int) -> np.ndarray:
+    """The decoded ``image``, or BadImage when it did not decode to the size of its header."""
+    if image is None:
+        raise BadImage(f"cannot decode the {fmt} image")
+    if image.shape[1] != width or image.shape[0] != height:
+        raise BadImage(f"the {fmt} image decodes to {image.shape[1]}x{image.shape[0]}, not the {width}x{height} of its header")
+    return image
+
+
 def hand_to_json(hand: HandResult | None) -> dict | None:
     """The ``hand`` of a RESULT answer (see :mod:`.wire`; the client reads it with :func:`.remote.hand_from_json`)."""
     if hand is None:
@@ -688,21 +710,10 @@ class PoseServer:
     # --- in the worker threads ------------------------------------------------------------------------
     def check_size(self, payload: bytes) -> tuple[str, int, int]:
         """(format, width, height) from the header; BadImage outside the limits."""
-        try:
-            fmt, width, height = image_dimensions(payload)
-        except ValueError as exc:
-            raise BadImage(str(exc)) from None
-        if width < MIN_SIDE or height < MIN_SIDE or width * height > self.max_pixels:
-            raise BadImage(f"{fmt} image of {width}x{height} pixels is outside the limits (sides of at least {MIN_SIDE}, "
-                           f"at most {self.max_pixels} pixels)")
-        return fmt, width, height
+        return check_frame_size(payload, self.max_pixels)
 
     def _checked(self, image: np.ndarray | None, fmt: str, width: int, height: int) -> np.ndarray:
-        if image is None:
-            raise BadImage(f"cannot decode the {fmt} image")
-        if image.shape[1] != width or image.shape[0] != height:
-            raise BadImage(f"the {fmt} image decodes to {image.shape[1]}x{image.shape[0]}, not the {width}x{height} of its header")
-        return image
+        return checked_frame(image, fmt, width, height)
 
     def decode(self, payload: bytes, header: tuple[str, int, int] | None = None) -> np.ndarray:
         """The decoded frame (``header``: :meth:`check_size`'s answer, when already known)."""

@@ -185,3 +185,53 @@ def test_train_all_gestures_on_ray_writes_the_plain_runs_checkpoints(ray_session
             j.pop("run_id")
             j["info"].pop("dataset", None)
         assert ja == jb
+
+
+@pytest.fixture(scope="module")
+def pose_url(ray_session):
+    """The pose server on Ray Serve (one replica, the lite model, a token), on a free port."""
+    import socket
+
+    from smashg_torch.scale.serve import deploy, shutdown
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    url = deploy(ray_session, replicas=1, host="127.0.0.1", port=port, model="lite", token="s3cret", max_pixels=1000 * 1000)
+    yield url
+    shutdown()
+
+
+def test_ray_serve_answers_as_the_local_backend_and_keeps_the_limits(pose_url, videos):
+    from smashg_torch.pose.backend import make_backend
+    from smashg_torch.pose.remote import RemoteError
+
+    local = make_backend("mediapipe-lite", tracking=False)
+    remote = make_backend("rayserve", server=pose_url, token="s3cret")
+    frames = videos["frames"][::4] + [videos["black"]]
+    for frame in frames:
+        a, b = local.estimate(frame), remote.estimate(frame)
+        assert (a is None) == (b is None)
+        if a is not None:
+            np.testing.assert_allclose(b.world_landmarks, a.world_landmarks, atol=1e-6)
+            np.testing.assert_allclose(b.image_landmarks, a.image_landmarks, atol=1e-4)
+    assert sum(remote.estimate(f) is not None for f in frames) == len(frames) - 1  # hands found; none in black
+    # a PNG whose header claims 2000x2000 pixels is refused before it is decoded
+    big = bytearray(cv2.imencode(".png", videos["black"])[1].tobytes())
+    big[16:24] = (2000).to_bytes(4, "big") * 2
+    status, body = remote._post(bytes(big))
+    assert status == 400 and b"bad_image" in body and b"outside the limits" in body
+    status, body = remote._post(b"GIF89a not an image")
+    assert status == 400 and b"not a JPEG or PNG" in body
+    wrong = make_backend("rayserve", server=pose_url, token="guess")
+    with pytest.raises(RemoteError, match="HTTP 401"):
+        wrong.estimate(frames[0])
+
+
+def test_extract_through_ray_serve_equals_the_local_backend(pose_url, videos, tmp_path):
+    plain, served = tmp_path / "plain", tmp_path / "served"
+    video = next(videos["good"].rglob("a.mp4"))
+    extract(video, "--out", plain, "--label", "ok", "--backend", "mediapipe-lite", "--no-tracking")
+    extract(video, "--out", served, "--label", "ok", "--backend", "rayserve", "--server", pose_url, "--token", "s3cret",
+            "--no-tracking")
+    assert_same_dataset(plain, served, ignore=("backend", "server"))

@@ -55,3 +55,13 @@ def test_only_the_scale_package_imports_ray():
                  if "scale" not in p.relative_to(ROOT / "smashg_torch").parts[:1] and pattern.search(p.read_text())]
     assert offenders == []
     assert pattern.search((ROOT / "smashg_torch" / "scale" / "__init__.py").read_text())  # the check sees an import
+
+
+def test_serve_with_ray_but_no_ray_installed_is_one_line(no_ray, capsys):
+    from smashg_torch.serve import main as serve_main
+
+    with pytest.raises(SystemExit) as exc:
+        serve_main(["--ray", "local", "--port", "0"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and 'pip install -e ".[ray]"' in err[0]
