@@ -2,6 +2,7 @@
 
     python experiments/tune_recognition.py          (h from 1, 3, 5, 8; share from 0, 0.25, 0.5, 0.75, 1; 2 processes)
     python experiments/tune_recognition.py --horizons 1,5 --shares 0,1 --jobs 1 --data data/builtin
+    python experiments/tune_recognition.py --ray auto          (the model sets as Ray tasks on a cluster; the extra 'ray')
 
 eflow recognises a clip by the density of ``z[t + h]`` given ``z[t]`` (the exact ``h``-frame
 prediction, the full shrunk covariance of its training residuals:
@@ -43,6 +44,8 @@ def parse_args(argv=None):
     p.add_argument("--horizons", default="1,3,5,8", help="the horizons to choose from (default: 1,3,5,8)")
     p.add_argument("--shares", default="0,0.25,0.5,0.75,1", help="the covariance shares to choose from (default: 0,0.25,0.5,0.75,1)")
     p.add_argument("--jobs", type=int, default=2, help="worker processes (default: 2)")
+    p.add_argument("--ray", default=None, metavar="local|auto|ADDRESS",
+                   help="fit the model sets as Ray tasks instead of --jobs processes (the extra 'ray')")
     p.add_argument("--out", default=None, help="write the results here (JSON)")
     return p.parse_args(argv)
 
@@ -78,6 +81,13 @@ def scores_without(excluded: tuple[int, ...]) -> tuple[tuple[int, ...], dict]:
     return excluded, out
 
 
+def _scores_on_ray(item):
+    """:func:`scores_without` as a Ray task: ``item`` is (job, excluded folds)."""
+    job, excluded = item
+    _init(job)
+    return scores_without(excluded)
+
+
 def _best(scores: dict) -> str:
     finite = {g: s for g, s in scores.items() if np.isfinite(s)}
     return max(finite, key=finite.get) if finite else next(iter(scores))
@@ -111,7 +121,13 @@ def main(argv=None) -> int:
     job = dict(dataset=ds, fold_of=fold_of, labels=labels, horizons=horizons, shares=shares)
     tasks = [(a,) for a in range(n)] + list(itertools.combinations(range(n), 2))
     results: dict = {}
-    if args.jobs > 1:
+    if args.ray:
+        from smashg_torch.scale.tasks import map_in_order  # the extra 'ray'
+
+        for k, (excluded, out) in enumerate(map_in_order(_scores_on_ray, [(job, t) for t in tasks], args.ray), 1):
+            results[excluded] = out
+            print(f"{k}/{len(tasks)} model sets fitted ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
+    elif args.jobs > 1:
         from multiprocessing import get_context
 
         with get_context("spawn").Pool(args.jobs, initializer=_init, initargs=(job,)) as pool:
