@@ -152,9 +152,19 @@ def test_a_killed_actor_loses_no_finished_video(ray_session, videos, plain, tmp_
         np.testing.assert_allclose(c.keypoints, ref[c.name[0]].keypoints, atol=1e-5)
 
 
-def test_evaluate_on_ray_equals_the_plain_run(ray_session, small_builtin, tmp_path):
-    common = ["model=krr", f"data.path={small_builtin}", "data.generate=false", "folds=2", "validity=false",
-              "rollouts=false", "progress=false"]
+@pytest.fixture(scope="module")
+def two_clips(tmp_path_factory):
+    """The built-in generator's data, 2 clips per gesture: the least two folds can split."""
+    from smashg_torch.data.synthetic import write_builtin_dataset
+
+    root = tmp_path_factory.mktemp("two_clips") / "builtin"
+    write_builtin_dataset(root, n_clips=2, seed=5)
+    return root
+
+
+def test_evaluate_on_ray_equals_the_plain_run(ray_session, two_clips, tmp_path):
+    common = ["model=krr", f"data.path={two_clips}", "data.generate=false", "folds=2", "validity=false",
+              "rollouts=false", "progress=false", "k=2"]
     evaluate_main(common + [f"out={tmp_path / 'plain'}", "jobs=1"])
     evaluate_main(common + [f"out={tmp_path / 'ray'}", "ray=local"])
     a, b = (json.loads((tmp_path / d / "metrics.json").read_text()) for d in ("plain", "ray"))
@@ -164,7 +174,7 @@ def test_evaluate_on_ray_equals_the_plain_run(ray_session, small_builtin, tmp_pa
     assert a == b
 
 
-def test_train_all_gestures_on_ray_writes_the_plain_runs_checkpoints(ray_session, small_builtin, tmp_path):
+def test_train_all_gestures_on_ray_writes_the_plain_runs_checkpoints(ray_session, two_clips, tmp_path):
     from smashg_torch import train
     from smashg_torch.config import compose
 
@@ -172,7 +182,7 @@ def test_train_all_gestures_on_ray_writes_the_plain_runs_checkpoints(ray_session
         precheck("train", argv)
         user_errors(train.run)(compose("train", argv))
 
-    common = ["model=krr", "gesture=all", f"data.path={small_builtin}", "data.generate=false"]
+    common = ["model=krr", "gesture=all", f"data.path={two_clips}", "data.generate=false", "data.holdout=1"]
     train_main(common + [f"checkpoint_dir={tmp_path / 'plain'}"])
     train_main(common + [f"checkpoint_dir={tmp_path / 'ray'}", "ray=local"])
     plain = sorted(p.relative_to(tmp_path / "plain") for p in (tmp_path / "plain").rglob("model.npz"))

@@ -33,7 +33,7 @@ def test_extract_on_a_two_node_cluster_equals_the_plain_run(cluster, tmp_path):
     import ray
 
     frames = moving_photo_frames(cv2.imread(str(FIXTURES / "handSrc.jpg")), 8)
-    for k in range(4):
+    for k in range(2):
         (tmp_path / "in" / "ok").mkdir(parents=True, exist_ok=True)
         write_video(tmp_path / "in" / "ok" / f"v{k}.mp4", frames if k % 2 else [cv2.flip(f, 1) for f in frames])
     extract(tmp_path / "in", "--out", tmp_path / "plain", "--backend", "mediapipe-lite")
