@@ -63,8 +63,11 @@ def connect(address: str, num_cpus: int | None = None):
         return
     import logging
 
+    import os
+
     for name in ("ray", "ray.data"):  # Ray's own INFO and notices would bury the command's output
         logging.getLogger(name).setLevel(logging.ERROR)
+    os.environ.setdefault("RAY_DATA_LOG_LEVEL", "ERROR")  # read when ray.data configures its loggers
     settings = dict(include_dashboard=False, log_to_driver=False, logging_level=logging.ERROR)
     try:
         if address == "local":

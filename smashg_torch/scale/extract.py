@@ -165,10 +165,6 @@ def extract_on_ray(input_path, out, *, address: str = "local", workers: int | No
             per_actor = 1 if gpus else max(1, cluster_cpus(ray) // n)  # CPUs (and onnxruntime threads) per actor
             rows = [{"key": k, "path": str(s.path), "label": s.label, "name": s.name, "kind": s.kind,
                      "files": json.dumps([str(p) for p in s.files])} for s, k in todo]
-            import logging
-
-            for name in ["ray.data", *[n for n in logging.root.manager.loggerDict if n.startswith("ray.data.")]]:
-                logging.getLogger(name).setLevel(logging.ERROR)  # after ray.data configured its own logging
             ctx = ray.data.DataContext.get_current()
             ctx.enable_progress_bars = False
             ctx.execution_options.preserve_order = False
