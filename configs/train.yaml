@@ -16,6 +16,7 @@ pooled: false           # with gesture=all, also fit one "all" model on the clip
                         # a few thousand frames use model=rff (linear in the frames) or model=gp
                         # (method=auto/variational: the sparse GP above max_exact pairs) for the pooled model
 seed: 0
+jobs: auto              # gestures fitted at once in worker processes (one torch thread each): auto (one per core, at most 4) or N; 1: in this process
 ray: null               # fit the gestures as Ray tasks: local | auto | HOST:PORT (the extra: pip install -e ".[ray]"); null: no Ray
 checkpoint_dir: checkpoints   # models go to <checkpoint_dir>/<gesture>/<model.name>/
 

@@ -128,3 +128,19 @@ def module_doc(name: str) -> str:
         raise ValueError(f"{name}: not a module of {__package__}")
     path = Path(__file__).resolve().parent.joinpath(*parts[1:]).with_suffix(".py")
     return ast.get_docstring(ast.parse(path.read_text(encoding="utf-8"))) or ""
+
+
+def resolve_jobs(jobs, n_work: int) -> int:
+    """Worker processes for ``n_work`` independent pieces (folds, gestures): ``jobs`` an integer
+    >= 1, or ``"auto"`` / None (one per CPU core, at most 4 and ``n_work``)."""
+    import numbers
+    import os
+
+    from .errors import ConfigError
+
+    if jobs in (None, "auto"):
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+        return max(1, min(cores, 4, n_work))
+    if isinstance(jobs, bool) or not isinstance(jobs, numbers.Integral) or jobs < 1:
+        raise ConfigError(f"jobs must be a positive integer or auto, got {jobs!r}")
+    return int(min(jobs, n_work))

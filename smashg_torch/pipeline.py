@@ -123,7 +123,10 @@ def default_model_checks(dataset, spec, train_idx, test_idx, out: Path, seed: in
     from .analysis.recognition import recognise_by
     from .dynamics import integrate
 
-    flows = fit_models(dataset, list(dataset.labels), DEFAULT_MODEL, None, spec, train_idx, trainer={"progress": False})
+    from .options import resolve_jobs
+
+    flows = fit_models(dataset, list(dataset.labels), DEFAULT_MODEL, None, spec, train_idx, trainer={"progress": False},
+                       workers=resolve_jobs("auto", len(dataset.labels)))
     krr = fit_models(dataset, list(dataset.labels), "krr", None, spec, train_idx)
     for g, m in flows.items():
         m.save(out / "checkpoints" / g / DEFAULT_MODEL)

@@ -33,6 +33,7 @@ import numpy as np
 from .. import __version__
 from ..cli import check_output_folder
 from ..data.dataset import Dataset
+from ..options import resolve_jobs  # noqa: F401  (also importable from here, as before)
 from ..errors import ConfigError, SmashgError
 
 # torch, scikit-learn and the models are imported when first needed, so that a bad option
@@ -271,18 +272,6 @@ def _rollout_clip(model, clip, t0: int, traj: np.ndarray, model_name: str, param
     return rollout_clip(model, clip, t0, traj, model_name, {
         "command": "smashg_torch.evaluate", "fold": int(fold), "model_params": dict(params or {}),
         "dataset": str(dataset.root) if dataset.root else None, "train_clips": list(model.info.get("train_clips", []))})
-
-
-def resolve_jobs(jobs, n_folds: int) -> int:
-    """``jobs``: an integer >= 1, or ``"auto"`` (one per CPU core, at most 4 and the folds)."""
-    import os
-
-    if jobs in (None, "auto"):
-        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-        return max(1, min(cores, 4, n_folds))
-    if isinstance(jobs, bool) or not isinstance(jobs, (int, np.integer)) or jobs < 1:
-        raise ConfigError(f"jobs must be a positive integer or auto, got {jobs!r}")
-    return int(min(jobs, n_folds))
 
 
 def _fold_results(job: dict, n_folds: int, jobs: int):

@@ -85,9 +85,11 @@ def train_gestures(cfg: DictConfig, progress: Callable[[str], None] | None = Non
     from ..data.builtin import open_dataset
     from ..features import split_holdout
     from .store import folder as checkpoint_folder
+    from ..options import resolve_jobs
     from .fitting import fit_models
 
     preflight(cfg)
+    resolve_jobs(cfg.get("jobs", 1), 1)  # a bad jobs value is one line before any work
     if cfg.get("ray") is not None:  # a bad ray value, or Ray missing: one line before any work
         from ..scale import check_address, require_ray
 
@@ -107,7 +109,8 @@ def train_gestures(cfg: DictConfig, progress: Callable[[str], None] | None = Non
     # every checkpoint folder is checked (safe names, inside checkpoint_dir) before anything is trained or written
     folders = {g: checkpoint_folder(cfg.checkpoint_dir, g, cfg.model.name) for g in gestures}
     models = fit_models(dataset, gestures, cfg.model.name, params, spec, train_idx, progress=progress, trainer=trainer,
-                        standardizer=standardizer_config(cfg), ray=cfg.get("ray"), **state_config(cfg))
+                        standardizer=standardizer_config(cfg), ray=cfg.get("ray"),
+                        workers=resolve_jobs(cfg.get("jobs", 1), len(gestures)), **state_config(cfg))
     out = {}
     for g, model in models.items():
         folder = folders[g]

@@ -69,9 +69,11 @@ def fit_models(
     order: int = 1,
     velocity_target: str = "auto",
     ray: str | None = None,
+    workers: int = 1,
 ) -> dict[str, GestureModel]:
     """Fit a model per gesture on the training clips ``train_idx`` (default: all); ``ray``
-    (local, auto or an address; the extra 'ray'): the gestures as Ray tasks, the same models.
+    (local, auto or an address; the extra 'ray'): the gestures as Ray tasks; ``workers`` > 1:
+    that many worker processes (each on one torch thread, as eflow always trains): the same models.
 
     By default one :class:`Standardizer` is fitted on the training frames of every gesture and
     shared by all models, so their fields live in one space (their vector fields can be drawn
@@ -119,7 +121,9 @@ def fit_models(
         jobs.append(dict(gesture=g, trajectories=[std.transform(states[i]) for i in idx], standardizer=std, settings=settings,
                          model_name=model_name, model_params=model_params, target=target, order=order, info=info,
                          spec=spec.to_dict() if spec else None, run_id=run_id))
-    if ray is None:
+    if ray is None and workers > 1 and len(jobs) > 1:
+        fitted = _in_processes(jobs, min(workers, len(jobs)))
+    elif ray is None:
         fitted = map(fit_one, jobs)
     else:
         from ..scale.tasks import map_in_order  # the extra 'ray'
@@ -131,6 +135,22 @@ def fit_models(
         if progress is not None:
             progress(job["gesture"])
     return models
+
+
+def _one_thread() -> None:
+    import torch
+
+    torch.set_num_threads(1)
+
+
+def _in_processes(jobs: list[dict], workers: int):
+    """:func:`fit_one` of every job in ``workers`` forked processes, yielded in the jobs' order."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_one_thread) as pool:
+        yield from pool.map(fit_one, jobs)
 
 
 def fit_one(job: dict) -> GestureModel:

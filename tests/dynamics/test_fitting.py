@@ -82,3 +82,23 @@ def test_train_a_case_preserving_label_into_its_own_folder(tmp_path):
     assert meta["gesture"] == "CShape" and all(n.startswith("CShape") for n in meta["info"]["train_clips"])
     with pytest.raises(SmashgError, match=r"unknown gesture 'circle'; this dataset has: CShape, BendedLine \(or 'all'\)"):
         train_gestures(train_cfg(data, tmp_path / "ck", "gesture=circle"))
+
+
+def test_gestures_fitted_in_worker_processes_are_the_models_fitted_here(small_builtin):
+    """fit_models(workers=2) (what train's jobs=auto and the demo use) gives every gesture the
+    same model as one process: eflow arrays bit for bit."""
+    from smashg_torch import DEFAULT_MODEL
+    from smashg_torch.data import load_dataset
+    from smashg_torch.dynamics.fitting import fit_models
+    from smashg_torch.features import FeatureSpec
+
+    ds = load_dataset(small_builtin)
+    gestures = list(ds.labels)[:3]
+    params = {"epochs": 2}
+    here = fit_models(ds, gestures, DEFAULT_MODEL, params, FeatureSpec(), trainer={"progress": False})
+    apart = fit_models(ds, gestures, DEFAULT_MODEL, params, FeatureSpec(), trainer={"progress": False}, workers=2)
+    assert list(here) == list(apart) == gestures
+    for g in gestures:
+        a, b = here[g].dynamics.arrays(), apart[g].dynamics.arrays()
+        assert sorted(a) == sorted(b) and all(np.array_equal(a[k], b[k]) for k in a)
+        assert here[g].run_id != apart[g].run_id and here[g].info == apart[g].info
