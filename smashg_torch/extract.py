@@ -34,7 +34,8 @@ def parse_args(argv=None):
     p.add_argument("--every", type=int, default=1, help="keep every N-th frame (default: 1)")
     p.add_argument("--fps", type=float, default=None, help="frame rate of the source (images: default 30; videos: read from the file)")
     p.add_argument("--backend", default="mediapipe", help=f"pose backend: {', '.join(available_backends())} (default: mediapipe)")
-    p.add_argument("--server", default=None, help="HOST:PORT of a 'python -m smashg_torch.serve' server (--backend remote)")
+    p.add_argument("--server", default=None, help="HOST:PORT of a 'python -m smashg_torch.serve' server (--backend remote), or "
+                        "http://HOST:PORT/ of 'serve --ray' (--backend rayserve)")
     p.add_argument("--token-file", default=None,
                    help="file whose first line is the remote server's token (default: $SMASHG_POSE_TOKEN if set)")
     p.add_argument("--token", default=None, help="the token itself (other local users can read it in ps: prefer --token-file)")

@@ -40,8 +40,9 @@ def parse_args(argv=None):
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--source", required=True, help="a video file, or a camera index (0, 1, ...)")
     p.add_argument("--backend", default="onnx", choices=sorted(set(ALIASES) | set(available_backends())),
-                   help="pose backend: onnx (the shipped MediaPipe models; onnx-lite the small one) or remote (default: onnx)")
-    p.add_argument("--server", default=None, help="HOST:PORT of a 'python -m smashg_torch.serve' server (--backend remote)")
+                   help="pose backend: onnx (the shipped MediaPipe models; onnx-lite the small one), remote or rayserve (default: onnx)")
+    p.add_argument("--server", default=None, help="HOST:PORT of a 'python -m smashg_torch.serve' server (--backend remote), or "
+                        "http://HOST:PORT/ of 'serve --ray' (--backend rayserve)")
     p.add_argument("--token-file", default=None,
                    help="file whose first line is the remote server's token (default: $SMASHG_POSE_TOKEN if set)")
     p.add_argument("--token", default=None, help="the token itself (other local users can read it in ps: prefer --token-file)")
