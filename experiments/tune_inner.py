@@ -67,6 +67,8 @@ def parse_args(argv=None):
     p.add_argument("--trainer", default="{}", help="JSON: trainer settings over configs/trainer/default.yaml")
     p.add_argument("--standardizer", default=None, help='JSON: standardiser settings, e.g. {"per": "label"}')
     p.add_argument("--out", default=None, help="write the results (every fold and clip) to this JSON file")
+    p.add_argument("--ray", default=None, metavar="local|auto|ADDRESS",
+                   help="fit each inner fold's gestures as Ray tasks (the extra 'ray'; default: here)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p.parse_args(argv)
 
@@ -182,8 +184,9 @@ def _mean(values) -> float:
 
 def tune(dataset, model: str, settings: list[dict], labels: list[str] | None = None, inner_folds: int = 3,
          outer_holdout: int | None = None, base: dict | None = None, trainer: dict | None = None, spec=None,
-         standardizer: dict | None = None, progress: bool = True) -> dict:
-    """Fit and score every setting on the inner folds (see the module docstring).
+         standardizer: dict | None = None, progress: bool = True, ray: str | None = None) -> dict:
+    """Fit and score every setting on the inner folds (see the module docstring); ``ray``: each
+    fold's gestures fitted as Ray tasks (local, auto or an address; the extra 'ray').
 
     Returns ``{"outer_held_out": [...names], "rows": [...], "chosen": index}``; each row has the
     setting, its full ``params``, the means ``one_step``, ``one_step_static``, ``dtw``, the count of
@@ -219,7 +222,7 @@ def tune(dataset, model: str, settings: list[dict], labels: list[str] | None = N
                 settings_t = {**dict(trainer or {}), "log_dir": str(Path(tmp) / f"s{s}" / f"fold{fold}" / "{gesture}")}
                 bar.set_postfix_str(f"setting {s + 1}/{len(settings)}, fold {fold + 1}/{inner_folds}")
                 models = fit_models(dataset, labels, model, params, spec, train_idx=fit_idx, trainer=settings_t,
-                                    standardizer=standardizer, progress=lambda g: bar.update(1))
+                                    standardizer=standardizer, progress=lambda g: bar.update(1), ray=ray)
                 clips = {}
                 for i in score_idx:
                     clip = dataset.clips[i]
@@ -313,8 +316,15 @@ def main(argv=None) -> int:
               f"{len(settings)} setting(s) x {args.inner_folds} inner folds; outer held-out: last {holdout} "
               f"clip(s) of each label, never used", flush=True)
         t0 = time.perf_counter()
-        result = tune(dataset, args.model, settings, labels, args.inner_folds, holdout, base, trainer, spec,
-                      standardizer, progress=not args.no_progress)
+        if args.ray:  # one Ray for the whole search (every fold's fit_models call joins it)
+            from smashg_torch.scale import connect
+
+            with connect(args.ray):
+                result = tune(dataset, args.model, settings, labels, args.inner_folds, holdout, base, trainer, spec,
+                              standardizer, progress=not args.no_progress, ray=args.ray)
+        else:
+            result = tune(dataset, args.model, settings, labels, args.inner_folds, holdout, base, trainer, spec,
+                          standardizer, progress=not args.no_progress)
     except SmashgError as exc:  # ConfigError / DatasetError are SmashgErrors
         print(f"error: {exc}", file=sys.stderr)
         return 2
