@@ -2,6 +2,7 @@
 
     python experiments/tune_eflow.py inner '{"layers": 8}' ['{"layers": 4}' ...]
     python experiments/tune_eflow.py loo ['{"layers": 8}']
+    LASA_RAY=local python experiments/tune_eflow.py inner '{}'      (every shape a Ray task; the extra 'ray')
 
 ``inner``: the tuning score of each eflow parameter set (JSON, over the model's defaults):
 demo 0 of every shape is never used; demos 1-4 train and 5-6 are scored (with LASA_SPLITS=2
@@ -84,38 +85,64 @@ def score(model, params, train, test):
     return [dtw(rollout(std, dyn, d[0], len(d)), d) for d in test]
 
 
+#: LASA_RAY=local|auto|HOST:PORT: every shape a Ray task (the extra 'ray'); unset: one after the other here
+RAY = os.environ.get("LASA_RAY") or None
+
+
+def per_shape(fn, items):
+    """``fn`` over ``items`` in order: here, or as Ray tasks (LASA_RAY)."""
+    if RAY:
+        from smashg_torch.scale.tasks import map_in_order
+
+        return map_in_order(fn, items, RAY)
+    return map(fn, items)
+
+
+def shape_inner(item) -> float:
+    cfg, name = item
+    torch.set_num_threads(1)
+    demos = load_shape(name)
+    errs = []
+    for tr, te in INNER:
+        errs += score("eflow", cfg, [demos[i] for i in tr], [demos[i] for i in te])
+    return float(np.mean(errs))
+
+
 def inner(configs: list[dict]) -> None:
     for cfg in configs:
-        t0, per_shape = time.time(), []
-        for name in SHAPES_USED:
-            demos = load_shape(name)
-            errs = []
-            for tr, te in INNER:
-                errs += score("eflow", cfg, [demos[i] for i in tr], [demos[i] for i in te])
-            per_shape.append(np.mean(errs))
-            print(f"  {name:<16} {per_shape[-1]:6.2f}", file=sys.stderr, flush=True)
-        print(json.dumps({"params": cfg, "inner_dtw": round(float(np.mean(per_shape)), 3),
-                          "worst": round(float(np.max(per_shape)), 2), "seconds": round(time.time() - t0, 1)}), flush=True)
+        t0, per = time.time(), []
+        for name, err in zip(SHAPES_USED, per_shape(shape_inner, [(cfg, n) for n in SHAPES_USED])):
+            per.append(err)
+            print(f"  {name:<16} {err:6.2f}", file=sys.stderr, flush=True)
+        print(json.dumps({"params": cfg, "inner_dtw": round(float(np.mean(per)), 3),
+                          "worst": round(float(np.max(per)), 2), "seconds": round(time.time() - t0, 1)}), flush=True)
+
+
+def shape_loo(item) -> tuple[dict, list[float]]:
+    cfg, name, folds = item
+    torch.set_num_threads(1)
+    demos = load_shape(name)
+    r = {m: {"held": [], "train": []} for m in ("krr", "eflow")}
+    fit_times = []
+    for k in (range(len(demos)) if not folds else [int(v) for v in folds.split(",")]):
+        train = [d for i, d in enumerate(demos) if i != k]
+        for m, p in (("krr", KRR), ("eflow", cfg)):
+            t0 = time.time()
+            std, dyn = fit(m, p, train)
+            if m == "eflow":
+                fit_times.append(time.time() - t0)
+            r[m]["held"].append(dtw(rollout(std, dyn, demos[k][0], len(demos[k])), demos[k]))
+            r[m]["train"].append(np.mean([dtw(rollout(std, dyn, d[0], len(d)), d) for d in train]))
+    return {m: {s: float(np.mean(v)) for s, v in r[m].items()} for m in r}, fit_times
 
 
 def loo(cfg: dict) -> None:
     """Held-out demos: LASA_FOLDS (comma-separated demo indices; default all 7)."""
     folds = os.environ.get("LASA_FOLDS")
     rows, fit_times = [], []
-    for name in SHAPES_USED:
-        demos = load_shape(name)
-        r = {m: {"held": [], "train": []} for m in ("krr", "eflow")}
-        for k in (range(len(demos)) if not folds else [int(v) for v in folds.split(",")]):
-            train = [d for i, d in enumerate(demos) if i != k]
-            for m, p in (("krr", KRR), ("eflow", cfg)):
-                t0 = time.time()
-                std, dyn = fit(m, p, train)
-                if m == "eflow":
-                    fit_times.append(time.time() - t0)
-                r[m]["held"].append(dtw(rollout(std, dyn, demos[k][0], len(demos[k])), demos[k]))
-                r[m]["train"].append(np.mean([dtw(rollout(std, dyn, d[0], len(d)), d) for d in train]))
-        row = {m: {s: float(np.mean(v)) for s, v in r[m].items()} for m in r}
+    for name, (row, times) in zip(SHAPES_USED, per_shape(shape_loo, [(cfg, n, folds) for n in SHAPES_USED])):
         rows.append(row)
+        fit_times += times
         print(f"{name:<16} krr held {row['krr']['held']:6.2f} train {row['krr']['train']:6.2f} | "
               f"eflow held {row['eflow']['held']:6.2f} train {row['eflow']['train']:6.2f}", flush=True)
     mean = {m: {s: float(np.mean([row[m][s] for row in rows])) for s in ("held", "train")}
