@@ -187,7 +187,7 @@ def extract_on_ray(input_path, out, *, address: str = "local", workers: int | No
             finally:
                 bar.close()
     if failed and not skip_bad:
-        raise ExtractError(f"{len(failed)} source(s) failed ({', '.join(sorted(failed))}); the others are kept in {journal}: "
+        raise ExtractError(f"{len(failed)} source(s) failed ({', '.join(sorted(names[k] for k in failed))}); the others are kept in {journal}: "
                            "fix or remove the failed ones and rerun with --resume, or pass --skip-bad")
     clips = [c for k in keys if k in done for c in done[k]]
     dataset = finish(clips, input_path, out, backend, log, adapter, f"; {len(failed)} source(s) skipped" if failed else "")

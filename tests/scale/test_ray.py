@@ -99,7 +99,7 @@ def test_a_bad_video_is_reported_and_resume_goes_on_from_the_journal(ray_session
         extract(src, "--out", out, "--backend", "mediapipe-lite", "--ray", "local")
     assert exc.value.code == 2
     err = capsys.readouterr().err
-    assert "zz_black" in err and "--resume" in err
+    assert "ok/zz_black" in err and "--resume" in err  # named as label/video
     assert not out.exists()
     journal = tmp_path / "ds.partial"
     done = sorted(p.name.split("-")[1] for p in journal.iterdir() if (p / "source.json").is_file())
